@@ -1,0 +1,156 @@
+"""Frontier exploration (Yamauchi 1997): go to the nearest boundary between known-free and unknown space.
+
+Frontier cells are observed free cells with an unobserved 8-neighbour that the
+inflated cost map lets the agent stand on. They are grouped into clusters with
+OpenCV's connected components; each cluster offers one goal, its cell nearest
+the cluster's centroid. The explorer keeps its goal until it arrives, the
+frontier there has been observed away, A* finds no path to it, or the agent
+gives up on it (stuck); a goal given up on is blacklisted for the episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .mapping import GlobalMap
+from .planning import Plan, PlannerConfig, inflate, plan_path
+
+
+@dataclass(frozen=True)
+class FrontierConfig:
+    """Goal selection."""
+
+    min_cluster_cells: int = 6  # smaller frontier pieces are noise (ray gaps, depth speckle)
+    min_goal_distance: float = 1.0  # goals closer than this [m] are tried only when nothing farther is left
+    arrival_radius: float = 0.5  # the goal is reached within this distance [m]
+    blacklist_radius: float = 1.0  # goals this close [m] to a rejected one are not selected again
+    max_candidates: int = 6  # goals tried with A* per selection, nearest first
+
+    def __post_init__(self) -> None:
+        if self.min_cluster_cells < 1 or self.max_candidates < 1:
+            raise ValueError("min_cluster_cells and max_candidates must be >= 1")
+        if self.arrival_radius <= 0 or self.blacklist_radius < 0:
+            raise ValueError("arrival_radius must be > 0 and blacklist_radius >= 0")
+
+
+@dataclass(frozen=True)
+class Frontiers:
+    """Frontier clusters of one map.
+
+    mask: (rows, cols) bool, every frontier cell (clusters of any size)
+    goals: (K, 2) int (row, col), one goal per cluster of at least min_cluster_cells
+    sizes: (K,) int cells per cluster
+    """
+
+    mask: np.ndarray
+    goals: np.ndarray
+    sizes: np.ndarray
+
+
+def find_frontiers(free: np.ndarray, known: np.ndarray, passable: np.ndarray, min_cluster_cells: int) -> Frontiers:
+    """Frontier cells of ``free`` next to ``~known``, restricted to ``passable``, and their cluster goals."""
+    mask = np.zeros(free.shape, dtype=bool)
+    goals = np.zeros((0, 2), dtype=np.int64)
+    sizes = np.zeros(0, dtype=np.int64)
+    rows = np.flatnonzero(known.any(axis=1))
+    if rows.size == 0:
+        return Frontiers(mask, goals, sizes)
+    cols = np.flatnonzero(known.any(axis=0))
+    # Work on the known bounding box plus one cell: nothing outside it can be a frontier.
+    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, free.shape[0])
+    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, free.shape[1])
+    unknown = (~known[r0:r1, c0:c1]).astype(np.uint8)
+    near_unknown = cv2.dilate(unknown, np.ones((3, 3), np.uint8)).astype(bool)
+    local = free[r0:r1, c0:c1] & passable[r0:r1, c0:c1] & near_unknown
+    mask[r0:r1, c0:c1] = local
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(local.astype(np.uint8), connectivity=8)
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_cluster_cells) + 1
+    if big.size == 0:
+        return Frontiers(mask, goals, sizes)
+    rr, cc = np.nonzero(np.isin(labels, big))
+    lab = labels[rr, cc]
+    # centroids are (x, y) = (col, row); the member nearest its cluster's centroid is the goal.
+    d2 = (cc - centroids[lab, 0]) ** 2 + (rr - centroids[lab, 1]) ** 2
+    order = np.lexsort((d2, lab))
+    _, first = np.unique(lab[order], return_index=True)
+    pick = order[first]
+    goals = np.stack([rr[pick] + r0, cc[pick] + c0], axis=1).astype(np.int64)
+    sizes = stats[lab[pick], cv2.CC_STAT_AREA].astype(np.int64)
+    return Frontiers(mask, goals, sizes)
+
+
+class FrontierExplorer:
+    """Chooses and keeps a close-by frontier goal and plans the path to it on a :class:`GlobalMap`."""
+
+    def __init__(self, config: FrontierConfig = FrontierConfig(), planner: PlannerConfig = PlannerConfig()) -> None:
+        self.config = config
+        self.planner = planner
+        self.reset()
+
+    def reset(self) -> None:
+        self.goal: tuple[int, int] | None = None  # (row, col) of the current goal
+        self.rejected: list[tuple[float, float]] = []  # world xy of goals given up on [m]
+
+    def reject_goal(self, grid_map: GlobalMap) -> None:
+        """Give up on the current goal (the agent kept getting stuck): blacklist it, select anew next time."""
+        if self.goal is not None:
+            x, y = grid_map.grid.to_world(np.asarray(self.goal))
+            self.rejected.append((float(x), float(y)))
+        self.goal = None
+
+    def plan(self, grid_map: GlobalMap, position: tuple[float, float]) -> Plan | None:
+        """Keep or re-select the goal, and plan to it from ``position`` [m]; ``None`` when no frontier is reachable."""
+        grid = grid_map.grid
+        cost = grid_map.cost_map()
+        inflated = inflate(cost, grid.cell_size, self.planner)
+        frontiers = find_frontiers(grid_map.free(), grid_map.known, np.isfinite(inflated), self.config.min_cluster_cells)
+        start = tuple(int(v) for v in grid.to_cell(np.asarray(position)))
+        here = np.asarray(position, dtype=np.float64)
+        if self.goal is not None:
+            goal_xy = grid.to_world(np.asarray(self.goal))
+            if np.hypot(*(goal_xy - here)) <= self.config.arrival_radius or not self._still_frontier(frontiers, grid_map):
+                self.goal = None
+            else:
+                plan = plan_path(cost, start, self.goal, grid.cell_size, self.planner, inflated)
+                if plan is not None:
+                    return plan
+                self.reject_goal(grid_map)
+        return self._select(frontiers, grid_map, cost, inflated, start, here)
+
+    def _still_frontier(self, frontiers: Frontiers, grid_map: GlobalMap) -> bool:
+        """Whether frontier cells remain within arrival_radius of the goal (else it was observed from afar)."""
+        r = int(np.ceil(self.config.arrival_radius / grid_map.grid.cell_size))
+        g0, g1 = self.goal
+        return bool(frontiers.mask[max(g0 - r, 0) : g0 + r + 1, max(g1 - r, 0) : g1 + r + 1].any())
+
+    def _select(
+        self,
+        frontiers: Frontiers,
+        grid_map: GlobalMap,
+        cost: np.ndarray,
+        inflated: np.ndarray,
+        start: tuple[int, int],
+        here: np.ndarray,
+    ) -> Plan | None:
+        if frontiers.goals.shape[0] == 0:
+            return None
+        grid = grid_map.grid
+        xy = grid.to_world(frontiers.goals)
+        allowed = np.ones(len(xy), dtype=bool)
+        if self.rejected:
+            bad = np.asarray(self.rejected)
+            d = np.hypot(xy[:, None, 0] - bad[None, :, 0], xy[:, None, 1] - bad[None, :, 1])
+            allowed = (d > self.config.blacklist_radius).all(axis=1)
+        dist = np.hypot(xy[:, 0] - here[0], xy[:, 1] - here[1])
+        order = np.lexsort((dist, dist < self.config.min_goal_distance))
+        for i in order[allowed[order]][: self.config.max_candidates]:
+            goal = (int(frontiers.goals[i, 0]), int(frontiers.goals[i, 1]))
+            plan = plan_path(cost, start, goal, grid.cell_size, self.planner, inflated)
+            if plan is not None:
+                self.goal = goal
+                return plan
+            self.rejected.append((float(xy[i, 0]), float(xy[i, 1])))
+        return None

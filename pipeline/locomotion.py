@@ -1,0 +1,117 @@
+"""Locomotion: follow a path with the three discrete actions, and get unstuck.
+
+The follower aims at a look-ahead point on the path: it turns toward it while the
+heading error exceeds ``turn_tolerance_deg``, and moves forward otherwise. The
+tolerance is kept above half a turn step so the agent never swings back and
+forth across its target heading. After ``stuck_bumps`` bumped forwards in a row
+it runs a recovery manoeuvre: a random turn of 45–90 degrees and a few forwards.
+The follower counts its recoveries so the caller can give up on a goal.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback
+
+
+@dataclass(frozen=True)
+class LocomotionConfig:
+    """Path following and stuck recovery."""
+
+    lookahead: float = 0.5  # aim at the first path point at least this far ahead [m]
+    arrive_radius: float = 0.3  # the path is done once its end is this close [m]
+    turn_tolerance_deg: float = 10.0  # turn while the heading error exceeds this [deg] (> half of a 15 deg turn)
+    stuck_bumps: int = 3  # bumped forwards in a row that start a recovery
+    recovery_turns: tuple[int, int] = (3, 6)  # a recovery turns a random number of steps in this range, inclusive
+    recovery_forwards: int = 3  # forwards after the recovery turn
+
+    def __post_init__(self) -> None:
+        lo, hi = self.recovery_turns
+        if self.lookahead <= 0 or self.arrive_radius <= 0 or self.stuck_bumps < 1 or not 1 <= lo <= hi:
+            raise ValueError("invalid LocomotionConfig: need lookahead, arrive_radius > 0, stuck_bumps >= 1, 1 <= turns")
+
+
+def wrap_angle(a: float) -> float:
+    """An angle [rad] wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class PathFollower:
+    """Turns, then moves forward, along a path of world points; recovers when stuck."""
+
+    def __init__(self, config: LocomotionConfig = LocomotionConfig(), seed: int = 0) -> None:
+        self.config = config
+        self.reset(seed)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self.path: np.ndarray | None = None  # (N, 2) world xy [m]
+        self._progress = 0
+        self._bumps = 0
+        self._last_action: int | None = None
+        self._recovery: deque[int] = deque()
+        self.recoveries = 0  # recoveries started since reset
+
+    def set_path(self, path_xy: np.ndarray | None) -> None:
+        """Follow ``path_xy`` (N, 2) [m] from its start; ``None`` clears it."""
+        self.path = None if path_xy is None or len(path_xy) == 0 else np.asarray(path_xy, dtype=np.float64)
+        self._progress = 0
+
+    @property
+    def recovering(self) -> bool:
+        return bool(self._recovery)
+
+    def done(self, pose: tuple[float, float, float]) -> bool:
+        """Whether there is no path left to follow from ``pose``."""
+        if self.path is None:
+            return True
+        return math.hypot(self.path[-1, 0] - pose[0], self.path[-1, 1] - pose[1]) <= self.config.arrive_radius
+
+    def feel(self, feedback: Feedback | None) -> None:
+        """Take the feedback of the last action (once per step, before :meth:`act`); may start a recovery."""
+        if feedback is not None and self._last_action == FORWARD:
+            self._bumps = self._bumps + 1 if feedback.bump else 0
+        self._last_action = None
+        if not self._recovery and self._bumps >= self.config.stuck_bumps:
+            self._start_recovery()
+
+    def act(self, pose: tuple[float, float, float]) -> int | None:
+        """The next action from ``pose`` (the estimated one); ``None`` when the path is done (or absent)."""
+        if self._recovery:
+            return self._emit(self._recovery.popleft())
+        if self.done(pose):
+            return None
+        target = self._target(pose)
+        error = wrap_angle(math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2])
+        if abs(error) > math.radians(self.config.turn_tolerance_deg):
+            return self._emit(LEFT if error > 0 else RIGHT)
+        return self._emit(FORWARD)
+
+    def _emit(self, action: int) -> int:
+        self._last_action = action
+        return action
+
+    def record(self, action: int) -> None:
+        """Note an action the caller chose itself, so the next feedback is read against it."""
+        self._last_action = action
+
+    def _start_recovery(self) -> None:
+        lo, hi = self.config.recovery_turns
+        turn = LEFT if self._rng.random() < 0.5 else RIGHT
+        self._recovery.extend([turn] * int(self._rng.integers(lo, hi + 1)) + [FORWARD] * self.config.recovery_forwards)
+        self._bumps = 0
+        self.recoveries += 1
+
+    def _target(self, pose: tuple[float, float, float]) -> np.ndarray:
+        """The look-ahead point: the first path point after the nearest one that is ``lookahead`` away."""
+        rest = self.path[self._progress :]
+        dist = np.hypot(rest[:, 0] - pose[0], rest[:, 1] - pose[1])
+        nearest = int(np.argmin(dist))
+        self._progress += nearest
+        far = np.flatnonzero(dist[nearest + 1 :] >= self.config.lookahead)
+        return rest[nearest + 1 + far[0]] if far.size else rest[-1]

@@ -1,0 +1,187 @@
+"""Planning: A* over the fused global cost map.
+
+The search is ``pyastar2d`` (C++ A* over a float32 weight grid, wrapped with
+ctypes): it is small, has wheels for every platform we run on, needs no Python
+per expanded cell, and re-plans a 512 x 512 map in a few milliseconds. Its
+contract: a move into a cell costs that cell's weight (so every weight must be
+>= 1 for the heuristic to stay admissible), ``inf`` cells are never entered,
+diagonal moves cost the same as straight ones, and ``None`` means no path.
+
+Obstacles are inflated before the search: cells within ``inflation_radius`` of
+one are impassable and cells within ``clearance_radius`` cost more, falling off
+with distance, so paths keep the body off the walls. The A* path is then
+string-pulled (:func:`smooth_path`) so the agent drives straight where it can. The agent's own
+neighbourhood is never sealed in by the inflation (after sliding along a wall it
+must still be able to leave); true obstacle cells stay impassable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pyastar2d
+
+from .mapping import disk
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Obstacle inflation and search options."""
+
+    inflation_radius: float = 0.3  # cells this close to an obstacle are impassable [m] (body radius plus noise)
+    clearance_radius: float = 0.6  # cells closer than this to an obstacle cost extra [m]
+    clearance_cost: float = 3.0  # extra cost right at inflation_radius, falling linearly to 0 at clearance_radius
+    escape_cost: float = 20.0  # cost of an inflated cell near the start or the goal, instead of inf
+    allow_diagonal: bool = True  # 8-connected search
+    max_shortcut: int = 48  # the path smoother looks at most this many cells ahead (6 m at 0.125 m)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.inflation_radius <= self.clearance_radius:
+            raise ValueError(
+                f"need 0 <= inflation_radius <= clearance_radius, got {self.inflation_radius}, {self.clearance_radius}"
+            )
+        if self.clearance_cost < 0 or self.escape_cost < 1:
+            raise ValueError("clearance_cost must be >= 0 and escape_cost >= 1")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A path found by :func:`plan_path`.
+
+    cells: (N, 2) int (row, col) from the start to the goal, both included, as A* found it
+    cost: the summed weight of the cells entered (the start's excluded)
+    waypoints: (M, 2) float (row, col) the string-pulled path, resampled every cell
+        (fractional cells; ``GridGeometry.to_world`` maps them to metres)
+    """
+
+    cells: np.ndarray
+    cost: float
+    waypoints: np.ndarray
+
+
+def inflate(cost: np.ndarray, cell_size: float, config: PlannerConfig) -> np.ndarray:
+    """Inflate the ``inf`` cells of a cost map: a new float32 map, impassable near obstacles, dearer around them."""
+    obstacle = np.isinf(cost)
+    out = cost.astype(np.float32, copy=True)
+    rows = np.flatnonzero(obstacle.any(axis=1))
+    if rows.size == 0:
+        return out
+    cols = np.flatnonzero(obstacle.any(axis=0))
+    inflation = config.inflation_radius / cell_size
+    clearance = config.clearance_radius / cell_size
+    # Only cells within the clearance of an obstacle change: work on the obstacles'
+    # bounding box grown by it (the map is mostly unknown space far from any).
+    pad = int(np.ceil(clearance)) + 2
+    win = (
+        slice(max(rows[0] - pad, 0), min(rows[-1] + pad + 1, cost.shape[0])),
+        slice(max(cols[0] - pad, 0), min(cols[-1] + pad + 1, cost.shape[1])),
+    )
+    # Distance [cells] from every cell to the nearest obstacle cell (0 on obstacles).
+    dist = cv2.distanceTransform((~obstacle[win]).astype(np.uint8), cv2.DIST_L2, 5)
+    local = out[win]
+    if clearance > inflation:
+        ramp = np.clip((clearance - dist) / (clearance - inflation), 0.0, 1.0)
+        local += (config.clearance_cost * ramp).astype(np.float32)
+    local[dist <= inflation] = np.inf
+    return out
+
+
+def _open_around(
+    weights: np.ndarray, raw: np.ndarray, cell: tuple[int, int], radius_cells: float, cost: float
+) -> tuple[tuple[slice, slice], np.ndarray]:
+    """In place: inflated (not truly obstacle) cells within ``radius_cells`` of ``cell`` get a finite ``cost``.
+
+    Returns the window and its previous contents, so the caller can restore them.
+    """
+    r = int(np.ceil(radius_cells)) + 1
+    win = (
+        slice(max(cell[0] - r, 0), min(cell[0] + r + 1, weights.shape[0])),
+        slice(max(cell[1] - r, 0), min(cell[1] + r + 1, weights.shape[1])),
+    )
+    saved = weights[win].copy()
+    rows, cols = np.mgrid[win]
+    near = (rows - cell[0]) ** 2 + (cols - cell[1]) ** 2 <= (radius_cells + 1) ** 2
+    patch = weights[win]
+    patch[near & np.isinf(patch) & ~np.isinf(raw[win])] = cost
+    return win, saved
+
+
+def plan_path(
+    cost: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    cell_size: float,
+    config: PlannerConfig = PlannerConfig(),
+    inflated: np.ndarray | None = None,
+) -> Plan | None:
+    """A* from ``start`` to ``goal`` (cells, (row, col)) on the fused ``cost`` map; ``None`` if unreachable.
+
+    ``inflated`` may pass ``inflate(cost, cell_size, config)`` when it was already
+    computed for this map (several goals planned on one map). Unreachable means:
+    the start or goal lies outside the grid or on a true obstacle, or every route
+    is blocked.
+    """
+    shape = cost.shape
+    for cell in (start, goal):
+        if not (0 <= cell[0] < shape[0] and 0 <= cell[1] < shape[1]):
+            return None
+    if np.isinf(cost[goal]):
+        return None
+    if start == goal:
+        cells = np.array([start], dtype=np.int64)
+        return Plan(cells, 0.0, cells.astype(np.float64))
+    weights = inflate(cost, cell_size, config) if inflated is None else inflated
+    radius = config.inflation_radius / cell_size
+    # Open the start's and goal's surroundings for this search only (``inflated`` may be shared).
+    opened = [_open_around(weights, cost, cell, radius, config.escape_cost) for cell in (start, goal)]
+    try:
+        path = pyastar2d.astar_path(weights, tuple(start), tuple(goal), allow_diagonal=config.allow_diagonal)
+        if path is None:
+            return None
+        path = np.asarray(path, dtype=np.int64)
+        return Plan(path, float(weights[path[1:, 0], path[1:, 1]].sum()), smooth_path(path, weights, config.max_shortcut))
+    finally:
+        for win, saved in reversed(opened):
+            weights[win] = saved
+
+
+def _line_max(weights: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """For segments from cell ``a`` (2,) to each cell of ``b`` (K, 2): the largest weight on each line."""
+    length = np.abs(b - a).max(axis=1).max(initial=1)
+    t = np.linspace(0.0, 1.0, 2 * int(length) + 2)  # samples at most half a cell apart
+    pts = np.rint(a[None, None, :] + t[None, :, None] * (b - a)[:, None, :]).astype(np.int64)  # (K, S, 2)
+    return weights[pts[..., 0], pts[..., 1]].max(axis=1)
+
+
+def smooth_path(cells: np.ndarray, weights: np.ndarray, max_shortcut: int) -> np.ndarray:
+    """String-pull an A* path: (M, 2) float cells, resampled one cell apart.
+
+    The grid A* charges a diagonal move like a straight one, so among its many
+    equal-cost paths it may return one that zigzags or strays from the straight
+    line. From each anchor, this jumps to the farthest later path cell (at most
+    ``max_shortcut`` ahead) whose straight segment enters no cell dearer than the
+    dearest the original path crossed in between: it never cuts through an
+    obstacle or into more hazard than the path accepted. Loops over the kept
+    anchors only; each step is vectorised over the candidates.
+    """
+    n = len(cells)
+    if n <= 2:
+        return cells.astype(np.float64)
+    entered = weights[cells[:, 0], cells[:, 1]].astype(np.float64)
+    entered[0] = 1.0  # the start cell is never entered
+    keep = [0]
+    i = 0
+    while i < n - 1:
+        j = np.arange(i + 1, min(i + max_shortcut, n - 1) + 1)
+        allowed = np.maximum.accumulate(entered[i + 1 : j[-1] + 1])
+        ok = _line_max(weights, cells[i], cells[j]) <= allowed + 1e-6
+        i = int(j[ok][-1]) if ok.any() else i + 1
+        keep.append(i)
+    anchors = cells[keep].astype(np.float64)
+    seg = np.diff(anchors, axis=0)
+    steps = np.maximum(np.ceil(np.abs(seg).max(axis=1)), 1).astype(np.int64)
+    t = np.concatenate([np.arange(k) / k for k in steps])
+    base = np.repeat(anchors[:-1], steps, axis=0) + t[:, None] * np.repeat(seg, steps, axis=0)
+    return np.vstack([base, anchors[-1:]])
