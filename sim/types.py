@@ -22,7 +22,6 @@ class EnvConfig:
     max_depth: float = 30.0  # depth beyond this reads as max_depth [m]
     depth_noise: float = 0.02  # std of multiplicative depth noise
     odom_noise: float = 0.02  # std of multiplicative noise on translation and rotation
-    agent_radius: float = 0.25  # body radius [m]; the learner never reads it
     forward_step: float = 0.25  # commanded forward distance per step [m]
     turn_step: float = math.radians(15.0)  # rotation per left/right step [rad]
     bump_fraction: float = 0.5  # a forward that moves less than this fraction is a bump

@@ -14,6 +14,7 @@ import numpy as np
 
 GRID_RES = 0.125  # metres per cell of every raster in a WorldMap
 
+AGENT_RADIUS = 0.25  # m, the body; the learner never reads it
 WALL_HEIGHT = 3.0  # m, walls and pillars: taller than the camera
 LEDGE_HEIGHT = 0.3  # m, low ledges: below the camera, the centre scanline misses them
 BARREL_HEIGHT = 0.4  # m
@@ -89,5 +90,9 @@ class WorldMap:
         return iy, ix
 
     def floor_at(self, x: float, y: float) -> int:
-        iy, ix = self.cell_of(x, y)
+        """Floor value under world point (x, y) [m]; SOLID outside the map."""
+        ix, iy = int(x / GRID_RES), int(y / GRID_RES)
+        h, w = self.floor.shape
+        if not (0 <= ix < w and 0 <= iy < h):
+            return int(Floor.SOLID)
         return int(self.floor[iy, ix])
