@@ -1,1 +1,25 @@
+"""Networks, loss, metrics and inference for per-pixel navigability (tensors in, tensors out; no files but checkpoints)."""
 
+from .inference import CHECKPOINT_FORMAT, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
+from .loss import masked_bce, masked_bce_terms
+from .metrics import SegmentationCounts
+from .unet import ARCHS, DEFAULT_ARCH, IN_CHANNELS, ModelError, RGBDNet, build_model, count_parameters
+
+__all__ = [
+    "ARCHS",
+    "CHECKPOINT_FORMAT",
+    "DEFAULT_ARCH",
+    "IN_CHANNELS",
+    "ModelError",
+    "RGBDNet",
+    "SegmentationCounts",
+    "build_model",
+    "count_parameters",
+    "load_model",
+    "masked_bce",
+    "masked_bce_terms",
+    "model_from_checkpoint",
+    "predict",
+    "read_checkpoint",
+    "rgbd_from_observation",
+]

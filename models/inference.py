@@ -1,0 +1,106 @@
+"""Inference for the planner stack: load a checkpoint, predict P(non-navigable) per pixel.
+
+A checkpoint is one ``torch.save``d dict (written by ``l2m.pipeline.train``)
+that holds everything needed to rebuild the network without the training code:
+
+- ``format``: ``CHECKPOINT_FORMAT``
+- ``arch``: one of ``ARCHS``; ``input_size``: ``[width, height]`` it was trained at [px]
+- ``normalisation``: ``{"mean": [4 floats], "std": [4 floats]}`` (also inside ``model``)
+- ``model``: the state dict; ``epoch``: epochs completed
+- training-only entries (optimizer, scheduler, RNG states, ...) in ``last.pt``
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, overload
+
+import numpy as np
+import torch
+
+from .unet import ARCHS, IN_CHANNELS, ModelError, RGBDNet, build_model
+
+CHECKPOINT_FORMAT = "l2m.navigability-checkpoint/1"
+DEPTH_SCALE = 1000.0  # depth is stored in shards as uint16 millimetres; inputs use the same quantisation
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Load a checkpoint dict and check that it is one of ours; one-line ``ModelError`` otherwise."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such checkpoint") from None
+    except Exception as exc:  # torch raises many types for a corrupt or foreign file
+        raise ModelError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ModelError(f"{path}: not a navigability checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    if ckpt.get("arch") not in ARCHS:
+        raise ModelError(f"{path}: unknown architecture {ckpt.get('arch')!r}")
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: dict[str, Any]) -> RGBDNet:
+    """Rebuild the network of a checkpoint dict, in eval mode."""
+    model = build_model(ckpt["arch"])
+    model.load_state_dict(ckpt["model"])
+    return model.eval()
+
+
+def load_model(path: str | os.PathLike) -> RGBDNet:
+    """Load ``last.pt`` / ``best.pt`` into a ready-to-use network (eval mode, CPU)."""
+    return model_from_checkpoint(read_checkpoint(path))
+
+
+def rgbd_from_observation(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Build the network input ``(H, W, 4)`` float32 from an observation.
+
+    rgb: (H, W, 3) uint8; depth: (H, W) horizontal range [m]. Depth is rounded
+    to millimetres, clipped to the uint16 range and non-finite values set to 0
+    ("no reading"), exactly as the shards store it, so inference sees what
+    training saw.
+    """
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
+        raise ModelError(f"expected rgb (H, W, 3) and depth (H, W), got {rgb.shape} and {depth.shape}")
+    depth = np.where(np.isfinite(depth), depth, 0.0)
+    depth_mm = np.clip(np.rint(depth * DEPTH_SCALE), 0, np.iinfo(np.uint16).max)
+    out = np.empty(depth.shape + (IN_CHANNELS,), dtype=np.float32)
+    out[..., :3] = rgb.astype(np.float32) / 255.0
+    out[..., 3] = depth_mm / DEPTH_SCALE
+    return out
+
+
+@overload
+def predict(model: RGBDNet, rgbd: np.ndarray) -> np.ndarray: ...
+@overload
+def predict(model: RGBDNet, rgbd: torch.Tensor) -> torch.Tensor: ...
+
+
+def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+    """P(non-navigable) per pixel, in [0, 1], float32.
+
+    Tensors are channels-first: ``(N, 4, H, W)`` -> ``(N, H, W)``, ``(4, H, W)`` -> ``(H, W)``.
+    NumPy arrays are channels-last, as images are: ``(N, H, W, 4)`` -> ``(N, H, W)``,
+    ``(H, W, 4)`` -> ``(H, W)``. Any H, W works. The model is run in eval mode
+    (its previous mode is restored) without autograd.
+    """
+    as_numpy = isinstance(rgbd, np.ndarray)
+    x = torch.from_numpy(np.ascontiguousarray(rgbd, dtype=np.float32)) if as_numpy else rgbd.float()
+    single = x.dim() == 3
+    if as_numpy:
+        x = x.unsqueeze(0) if single else x
+        if x.dim() != 4 or x.shape[-1] != IN_CHANNELS:
+            raise ModelError(f"expected an array (H, W, {IN_CHANNELS}) or (N, H, W, {IN_CHANNELS}), got {rgbd.shape}")
+        x = x.permute(0, 3, 1, 2)
+    else:
+        x = x.unsqueeze(0) if single else x
+        if x.dim() != 4 or x.shape[1] != IN_CHANNELS:
+            raise ModelError(f"expected a tensor ({IN_CHANNELS}, H, W) or (N, {IN_CHANNELS}, H, W), got {tuple(rgbd.shape)}")
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            prob = torch.sigmoid(model(x.contiguous(memory_format=torch.channels_last))[:, 0])  # (N, H, W)
+    finally:
+        model.train(was_training)
+    prob = prob[0] if single else prob
+    return prob.numpy() if as_numpy else prob
