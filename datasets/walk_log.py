@@ -1,0 +1,575 @@
+"""Walk logs: one MCAP file holds one map's block of walks, logged back to back (DESIGN.md §4).
+
+Writing: :class:`WalkLogWriter` (a context manager) logs each walk's frames with
+the topics of :mod:`l2m.datasets.topics`; a chunk is closed every few frames and at
+each walk's end, so a killed writer loses at most those frames.
+
+Reading: :func:`read_walks` streams a log one :class:`Walk` at a time, reading
+records in file order (never the whole file), and still reads a truncated log
+up to its cut. :class:`LogStream` is the record layer underneath, shared with
+``inspect``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import struct
+import warnings
+import zlib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import mcap.writer
+import numpy as np
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.summary import Summary
+from mcap.writer import CompressionType, Writer
+
+import l2m
+from l2m.sim.camera import PinholeCamera
+from l2m.sim.types import ACTIONS, Feedback, Observation, StepInfo
+from l2m.sim.world import WorldMap
+
+from . import topics as T
+from .errors import LogError, TruncatedLogWarning
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version
+COUNTS_NAME = "l2m.counts"  # written at finish: walks, frames, and event counts
+LIBRARY = f"l2m/{l2m.__version__}"
+
+
+def walk_id(map_seed: int, walk_index: int) -> str:
+    """The id of a walk, e.g. ``m0007-w0003``."""
+    return f"m{map_seed:04d}-w{walk_index:04d}"
+
+
+@dataclass(frozen=True)
+class WalkEvent:
+    """Something that happened in a walk. kind in topics.EVENT_KINDS; damage is 0 unless kind == "damage"."""
+
+    step: int
+    kind: str
+    damage: float = 0.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One logged frame of a walk.
+
+    step: 0 = the frame at reset
+    log_time_ns: MCAP log time [ns]
+    rgb: (H, W, 3) uint8, read-only
+    depth: (H, W) float32 horizontal range [m], 0 = no reading
+    pose: estimated (odometry) pose (x, y, theta) [m, m, rad]
+    action: the action taken after this frame; None for a walk's last frame
+    feedback: result of the previous action (zeros at step 0)
+    gt_navigability: (H, W) bool ground truth, only with ``ground_truth=True``; for measuring only
+    true_pose: ground-truth pose, only with ``ground_truth=True``
+    """
+
+    step: int
+    log_time_ns: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    pose: tuple[float, float, float]
+    action: int | None
+    feedback: Feedback
+    gt_navigability: np.ndarray | None = None
+    true_pose: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Walk:
+    """One walk: its frames and events. ``camera`` is rebuilt from the logged calibration ``K``."""
+
+    walk_id: str
+    map_seed: int
+    walk_index: int
+    camera: PinholeCamera
+    K: np.ndarray
+    frames: list[Frame]
+    events: list[WalkEvent]
+    source: str
+
+
+class _Zstd1:
+    """What ``mcap.writer`` sees as the ``zstandard`` module while a walk log closes a chunk.
+
+    mcap's Writer compresses every chunk with ``zstandard.compress`` at level 3
+    and offers no way to choose. Walk logs are dominated by noisy 16-bit depth,
+    which level 1 compresses twice as fast for ~4 % more bytes (measured at
+    96x72), and compression is then the largest cost of collect after the sim.
+    """
+
+    _compressor = zstandard.ZstdCompressor(level=1)
+
+    @classmethod
+    def compress(cls, data: bytes) -> bytes:
+        return cls._compressor.compress(data)
+
+
+@contextlib.contextmanager
+def _fast_zstd() -> Iterator[None]:
+    original = mcap.writer.zstandard
+    mcap.writer.zstandard = _Zstd1
+    try:
+        yield
+    finally:
+        mcap.writer.zstandard = original
+
+
+class WalkLogWriter:
+    """Write one walk log. Use as a context manager; :meth:`finish` is safe to call twice.
+
+    path: the file to write (collect passes ``atomic_path``'s temporary name)
+    camera: the camera model of every frame
+    map_seed, config: recorded in the ``l2m`` metadata with the code version
+    world: the map, for the static ``/gt/scene`` at each walk start (None: no scene)
+    flush_every: close a chunk after this many frames (a killed writer loses at most these)
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        camera: PinholeCamera,
+        map_seed: int,
+        config: dict,
+        world: WorldMap | None = None,
+        flush_every: int = 8,
+    ) -> None:
+        if flush_every < 1:
+            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
+        self.path = Path(path)
+        self.map_seed = map_seed
+        self._flush_every = flush_every
+        self._encoder = T.MessageEncoder(camera)
+        self._world = world
+        self._scene: bytes | None = None  # serialised once, logged at each walk start
+        self._file: BinaryIO = open(self.path, "wb")
+        # Chunks are closed by frame count (flush_every) in flush(); the size cap is never reached.
+        self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=LIBRARY)
+        self._writer.add_metadata(
+            METADATA_NAME,
+            {"map_seed": str(map_seed), "config": json.dumps(config, sort_keys=True), "code_version": l2m.__version__},
+        )
+        self._channels = T.register_topics(self._writer)
+        self._tick = 0
+        self._unflushed = 0
+        self._walk_id: str | None = None
+        self._walk_index = 0
+        self.counts = {"walks": 0, "frames": 0} | {kind: 0 for kind in T.EVENT_KINDS if kind != "start"}
+        self._finished = False
+
+    def __enter__(self) -> WalkLogWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.finish()
+        else:
+            self._file.close()
+
+    @property
+    def log_time_ns(self) -> int:
+        """Log time of the next frame."""
+        return T.LOG_EPOCH_NS + self._tick * T.STEP_NS
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        self._writer.add_message(self._channels[topic], t_ns, data, t_ns)
+
+    def begin_walk(self, walk_index: int, goal: tuple[float, float, float] | None = None) -> str:
+        """Start a walk at the next frame: calibration, static scene, goal, and the ``start`` event. Returns its id."""
+        t = self.log_time_ns
+        self._walk_id, self._walk_index = walk_id(self.map_seed, walk_index), walk_index
+        self._add(T.CALIBRATION, t, self._encoder.calibration(t))
+        if self._world is not None:
+            if self._scene is None:
+                self._scene = T.static_scene(self._world, t)
+            self._add(T.SCENE, t, self._scene)
+        if goal is not None:
+            self._add(T.GOAL, t, self._encoder.pose(goal, t))
+        self._event(t, WalkEvent(0, "start"))
+        self.counts["walks"] += 1
+        return self._walk_id
+
+    def _event(self, t_ns: int, event: WalkEvent) -> None:
+        msg = {"walk_id": self._walk_id, "walk_index": self._walk_index, "step": event.step, "kind": event.kind, "damage": event.damage}
+        self._add(T.EVENTS, t_ns, T.encode_json(msg))
+
+    def write_frame(
+        self,
+        step: int,
+        obs: Observation,
+        feedback: Feedback,
+        info: StepInfo,
+        action: int | None,
+        events: Sequence[WalkEvent] = (),
+    ) -> None:
+        """Log one frame: what the agent sensed, the feedback of its last action, the action it takes next
+        (None ends the walk), the frame's events, and the ground truth under ``/gt/``."""
+        if self._walk_id is None:
+            raise RuntimeError("write_frame before begin_walk")
+        t = self.log_time_ns
+        enc = self._encoder
+        self._add(T.RGB, t, enc.rgb(obs.rgb, t))
+        self._add(T.DEPTH, t, enc.depth(obs.depth, t))
+        self._add(T.NAVIGABILITY, t, enc.navigability(info.navigability, t))
+        self._add(T.TF, t, enc.transforms(obs.odometry, info.true_pose, t))
+        self._add(T.ODOMETRY, t, enc.pose(obs.odometry, t))
+        fb = {"walk_id": self._walk_id, "step": step, "damage": float(feedback.damage), "bump": bool(feedback.bump), "health": float(feedback.health)}
+        self._add(T.FEEDBACK, t, T.encode_json(fb))
+        if action is not None:
+            self._add(T.ACTION, t, T.encode_json({"walk_id": self._walk_id, "step": step, "action": int(action), "name": ACTIONS[action]}))
+        self._add(T.MONSTERS, t, enc.monsters(info.monsters, t))
+        for event in events:
+            self._event(t, event)
+            self.counts[event.kind] += 1
+        self._tick += 1
+        self.counts["frames"] += 1
+        self._unflushed += 1
+        if action is None:
+            self._walk_id = None
+        if action is None or self._unflushed >= self._flush_every:
+            with _fast_zstd():
+                self._writer.flush()
+            self._unflushed = 0
+
+    def finish(self) -> None:
+        """Write the counts, the summary and the footer, and close the file."""
+        if self._finished:
+            return
+        self._writer.add_metadata(COUNTS_NAME, {k: str(v) for k, v in self.counts.items()})
+        with _fast_zstd():
+            self._writer.finish()
+        self._file.close()
+        self._finished = True
+
+
+# Reading
+
+
+class LogStream:
+    """The records of one log in file order, stopping quietly where a truncated or damaged file ends.
+
+    Iterate :meth:`messages` for ``(topic, log_time_ns, data)``; meanwhile
+    ``channels`` (id -> Channel), ``schemas`` (id -> Schema) and ``metadata``
+    (name -> dict) fill in as their records go by. After the iteration,
+    ``complete`` says whether the footer was reached, and ``cut`` describes where
+    and why reading stopped otherwise.
+    """
+
+    def __init__(self, file: BinaryIO, path: Path) -> None:
+        self.path = path
+        self._file = file
+        self.size = file.seek(0, io.SEEK_END)
+        file.seek(0)
+        if file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogError(f"{path}: not an MCAP file (bad magic bytes)")
+        file.seek(0)
+        self.channels: dict[int, Channel] = {}
+        self.schemas: dict[int, Schema] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.complete = False
+        self.cut = ""
+
+    def messages(self) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log_time_ns, data)`` of every message, in file order."""
+        f = self._file
+        f.seek(len(MCAP_MAGIC))
+        try:
+            while True:
+                header = f.read(_RECORD_HEADER.size)
+                if len(header) < _RECORD_HEADER.size:
+                    raise EOFError("end of file inside a record header" if header else "end of file")
+                opcode, length = _RECORD_HEADER.unpack(header)
+                if length > self.size - f.tell():
+                    raise EOFError(f"the file ends inside a record of {length} bytes")
+                if opcode in _SKIPPED_OPCODES:
+                    f.seek(length, io.SEEK_CUR)
+                    continue
+                body = f.read(length)
+                if opcode == Opcode.CHUNK:
+                    yield from self._chunk_messages(body)
+                elif opcode == Opcode.MESSAGE:
+                    channel_id, _, log_time = _MESSAGE_HEADER.unpack_from(body)
+                    yield self.channels[channel_id].topic, log_time, body[_MESSAGE_PREFIX:]
+                elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+                    self._register(opcode, body)
+                elif opcode == Opcode.METADATA:
+                    record = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                    self.metadata[record.name] = record.metadata
+                elif opcode == Opcode.FOOTER:
+                    self.complete = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+                    if not self.complete:
+                        raise EOFError("no closing magic after the footer")
+                    return
+        except (EOFError, McapError, ValueError, struct.error, zstandard.ZstdError, KeyError, UnicodeDecodeError) as exc:
+            self.cut = f"cut at byte {f.tell()} of {self.size}: {str(exc) or type(exc).__name__}"
+
+    def _register(self, opcode: int, body: bytes) -> None:
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == Opcode.CHANNEL:
+            record = Channel.read(stream)
+            self.channels[record.id] = record
+        else:
+            record = Schema.read(stream)
+            self.schemas[record.id] = record
+
+    def _chunk_messages(self, body: bytes) -> Iterator[tuple[str, int, bytes]]:
+        """Decompress one chunk, check its CRC, and parse its records.
+
+        mcap's own readers parse field by field through a stream; slicing the
+        bytes directly is several times faster per message.
+        """
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+        if chunk.compression == "zstd":
+            data = _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+            raise ValueError("chunk CRC mismatch")
+        channels = self.channels
+        pos, end_of_chunk = 0, len(data)
+        while pos < end_of_chunk:
+            opcode, length = _RECORD_HEADER.unpack_from(data, pos)
+            pos += _RECORD_HEADER.size
+            end = pos + length
+            if end > end_of_chunk:
+                raise ValueError("record overruns its chunk")
+            if opcode == Opcode.MESSAGE:
+                channel_id, _, log_time = _MESSAGE_HEADER.unpack_from(data, pos)
+                yield channels[channel_id].topic, log_time, data[pos + _MESSAGE_PREFIX : end]
+            elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+                self._register(opcode, data[pos:end])
+            pos = end
+
+
+_RECORD_HEADER = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_HEADER = struct.Struct("<HIQ")  # channel id, sequence, log time (then publish time, data)
+_MESSAGE_PREFIX = 2 + 4 + 8 + 8
+# Index and summary records: a streaming reader needs none of them.
+_SKIPPED_OPCODES = frozenset(
+    {Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+     Opcode.STATISTICS, Opcode.SUMMARY_OFFSET, Opcode.HEADER, Opcode.DATA_END}
+)
+_ZSTD = zstandard.ZstdDecompressor()
+
+
+def read_summary(path: str | Path) -> Summary | None:
+    """The summary section of a complete log (channels, schemas, statistics); None if the file has none."""
+    with open(path, "rb") as f:
+        try:
+            return SeekingReader(f).get_summary()
+        except (McapError, ValueError, struct.error, OSError):
+            return None
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """A complete log's metadata records (name -> key/values), read through the summary index."""
+    with open(path, "rb") as f:
+        try:
+            return {m.name: m.metadata for m in SeekingReader(f).iter_metadata()}
+        except (McapError, ValueError, struct.error) as exc:
+            raise LogError(f"{path}: cannot read metadata ({exc})") from None
+
+
+def _camera_from_calibration(data: bytes, mount_height: float, where: str) -> tuple[PinholeCamera, np.ndarray]:
+    msg = T.decode_calibration(data)
+    K = np.array(msg.K, dtype=np.float64).reshape(3, 3)
+    w, h = msg.width, msg.height
+    fx = K[0, 0]
+    if not (fx > 0 and math.isclose(K[1, 1], fx, rel_tol=1e-9) and K[0, 2] == w / 2.0 and K[1, 2] == h / 2.0):
+        raise LogError(f"{where}: calibration K={K.ravel().tolist()} is not a centred square-pixel pinhole for {w}x{h}")
+    # the model is parameterised by hfov; rounding undoes the atan/tan round trip (fx then matches to ~1e-12)
+    hfov_deg = round(math.degrees(2.0 * math.atan(w / 2.0 / fx)), 9)
+    camera = PinholeCamera(width=w, height=h, hfov_deg=hfov_deg, mount_height=mount_height)
+    if not math.isclose(camera.fx, fx, rel_tol=1e-9):
+        raise LogError(f"{where}: calibration fx={fx} does not round-trip through the camera model ({camera.fx})")
+    return camera, K
+
+
+class _WalkAssembler:
+    """Turns one log's ticks (messages sharing a log time) into walks."""
+
+    def __init__(self, path: Path, map_seed: int, ground_truth: bool) -> None:
+        self.path = path
+        self.map_seed = map_seed
+        self.ground_truth = ground_truth
+        self.calibration: bytes | None = None
+        self.walk: Walk | None = None
+        self.walks_done = 0
+        self.frames_done = 0
+
+    def add(self, t_ns: int, msgs: dict[str, list[bytes]], strict: bool) -> Walk | None:
+        """Add one tick; returns the previous walk when this tick starts a new one.
+
+        ``strict``: a tick that lacks a frame's messages is an error (False for
+        the last tick of a truncated log, which is dropped instead).
+        """
+        where = f"{self.path} at log time {t_ns}"
+        done = None
+        if T.CALIBRATION in msgs:
+            self.calibration = msgs[T.CALIBRATION][-1]
+        events = [T.decode_json(m) for m in msgs.get(T.EVENTS, ())]
+        for ev in events:
+            if ev["kind"] == "start":
+                done = self.close()
+                if self.calibration is None:
+                    raise LogError(f"{where}: walk {ev['walk_id']} starts without a {T.CALIBRATION} message")
+                if T.TF not in msgs:
+                    raise LogError(f"{where}: walk {ev['walk_id']} starts without {T.TF}")
+                mount = T.decode_transforms(msgs[T.TF][0]).get(T.CAMERA_FRAME)
+                if mount is None:
+                    raise LogError(f"{where}: {T.TF} lacks the agent -> camera transform")
+                camera, K = _camera_from_calibration(self.calibration, mount[2], where)
+                self.walk = Walk(ev["walk_id"], self.map_seed, int(ev["walk_index"]), camera, K, [], [], self.path.name)
+        missing = [t for t in (T.RGB, T.DEPTH, T.ODOMETRY, T.FEEDBACK) if t not in msgs]
+        if self.ground_truth:
+            missing += [t for t in (T.NAVIGABILITY, T.TF) if t not in msgs]
+        if missing:
+            if strict:
+                raise LogError(f"{where}: frame lacks {', '.join(missing)}")
+            return done
+        if self.walk is None:
+            raise LogError(f"{where}: frame before any walk start event")
+        self.walk.frames.append(self._frame(t_ns, msgs, where))
+        self.walk.events.extend(WalkEvent(int(e["step"]), e["kind"], float(e["damage"])) for e in events if e["kind"] != "start")
+        self.frames_done += 1
+        return done
+
+    def _frame(self, t_ns: int, msgs: dict[str, list[bytes]], where: str) -> Frame:
+        walk = self.walk
+        cam = walk.camera
+        fb = T.decode_json(msgs[T.FEEDBACK][0])
+        if fb["walk_id"] != walk.walk_id:
+            raise LogError(f"{where}: feedback of walk {fb['walk_id']} inside walk {walk.walk_id}")
+        images = {}
+        for topic, encoding in ((T.RGB, "rgb8"), (T.DEPTH, "16UC1"), (T.NAVIGABILITY, "mono8")):
+            if topic == T.NAVIGABILITY and not self.ground_truth:
+                continue
+            msg = T.decode_image(msgs[topic][0], topic, where)
+            if (msg.width, msg.height) != (cam.width, cam.height) or msg.encoding != encoding:
+                raise LogError(
+                    f"{where}: {topic} is {msg.width}x{msg.height} {msg.encoding}, "
+                    f"calibration says {cam.width}x{cam.height} ({encoding} expected)"
+                )
+            images[topic] = T.image_array(msg)
+        action = None
+        if T.ACTION in msgs:
+            action = int(T.decode_json(msgs[T.ACTION][0])["action"])
+        gt_nav = true_pose = None
+        if self.ground_truth:
+            gt_nav = images[T.NAVIGABILITY] > 127
+            x, y, _, yaw = T.decode_transforms(msgs[T.TF][0])[T.AGENT_TRUE_FRAME]
+            true_pose = (x, y, yaw)
+        return Frame(
+            step=int(fb["step"]),
+            log_time_ns=t_ns,
+            rgb=images[T.RGB],
+            depth=T.depth_metres(images[T.DEPTH]),
+            pose=T.decode_pose(msgs[T.ODOMETRY][0]),
+            action=action,
+            feedback=Feedback(damage=float(fb["damage"]), bump=bool(fb["bump"]), health=float(fb["health"])),
+            gt_navigability=gt_nav,
+            true_pose=true_pose,
+        )
+
+    def close(self) -> Walk | None:
+        """End the walk in progress; returns it unless it has no frames."""
+        walk, self.walk = self.walk, None
+        if walk is not None and walk.frames:
+            self.walks_done += 1
+            return walk
+        return None
+
+
+def read_walks(path: str | Path, *, ground_truth: bool = False) -> Iterator[Walk]:
+    """Stream the walks of one log, one :class:`Walk` at a time.
+
+    A truncated log yields the walks before the cut (and the whole frames of the
+    walk it cuts, which then lacks its end event) and then warns with
+    :class:`TruncatedLogWarning`. Raises :class:`LogError` for a file that is not
+    MCAP, lacks a required topic, or holds inconsistent messages.
+    ``ground_truth=True`` adds ``gt_navigability`` and ``true_pose``: for measuring only.
+    """
+    path = Path(path)
+    summary = read_summary(path) if path.is_file() else None
+    if summary is not None:
+        present = {ch.topic for ch in summary.channels.values()}
+        missing = [t for t in T.REQUIRED_TOPICS if t not in present]
+        if missing:
+            raise LogError(f"{path}: not a walk log, it lacks the topics {', '.join(missing)}")
+    try:
+        file = open(path, "rb")
+    except OSError as exc:
+        raise LogError(f"{path}: cannot open ({exc.strerror})") from None
+    with file:
+        stream = LogStream(file, path)
+        assembler: _WalkAssembler | None = None
+        tick_time, tick = None, {}
+        for topic, t_ns, data in stream.messages():
+            if assembler is None:
+                assembler = _WalkAssembler(path, _map_seed(stream, path), ground_truth)
+            if t_ns != tick_time:
+                if tick:
+                    walk = _add_tick(assembler, tick_time, tick, strict=True)
+                    if walk is not None:
+                        yield walk
+                tick_time, tick = t_ns, {}
+            tick.setdefault(topic, []).append(data)
+        if assembler is None:
+            if stream.complete:
+                raise LogError(f"{path}: a walk log without messages")
+            warnings.warn(TruncatedLogWarning(f"{path}: truncated MCAP ({stream.cut}); no walk was readable"), stacklevel=2)
+            return
+        if tick:
+            walk = _add_tick(assembler, tick_time, tick, strict=stream.complete)
+            if walk is not None:
+                yield walk
+        last = assembler.close()
+        if last is not None:
+            yield last
+        if not stream.complete:
+            partial = last is not None and not any(e.kind in T.END_KINDS for e in last.events)
+            whole = assembler.walks_done - partial
+            cut_walk = f", and {len(last.frames)} frames of walk {last.walk_id} it cuts" if partial else ""
+            warnings.warn(
+                TruncatedLogWarning(
+                    f"{path}: truncated MCAP ({stream.cut}); read {whole} whole walks{cut_walk} "
+                    f"({assembler.frames_done} frames in all)"
+                ),
+                stacklevel=2,
+            )
+
+
+def _add_tick(assembler: _WalkAssembler, t_ns: int, tick: dict[str, list[bytes]], strict: bool) -> Walk | None:
+    try:
+        return assembler.add(t_ns, tick, strict)
+    except (KeyError, ValueError, TypeError) as exc:
+        # protobuf DecodeError and json errors are ValueErrors; a missing JSON key is a KeyError
+        raise LogError(f"{assembler.path} at log time {t_ns}: malformed message ({type(exc).__name__}: {exc})") from None
+
+
+def _map_seed(stream: LogStream, path: Path) -> int:
+    meta = stream.metadata.get(METADATA_NAME)
+    if meta is None or "map_seed" not in meta:
+        raise LogError(f"{path}: no '{METADATA_NAME}' metadata record with the map seed before the first message")
+    try:
+        return int(meta["map_seed"])
+    except ValueError:
+        raise LogError(f"{path}: map_seed {meta['map_seed']!r} in the metadata is not an integer") from None
