@@ -22,5 +22,75 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
+@app.command()
+def collect(
+    out: Path = typer.Option(..., "--out", help="output directory: one MCAP log per map and block of walks, plus collect.json"),
+    maps: str = typer.Option("train", help="map seeds: train, test, A-B or A,B,C"),
+    walks_per_map: int = typer.Option(20, help="walks on each map"),
+    walks_per_file: int = typer.Option(20, help="walks per MCAP file (one work unit)"),
+    resolution: str = typer.Option("96x72", help="camera image WxH"),
+    workers: int = typer.Option(1, help="processes"),
+    seed: int = typer.Option(0, help="base seed of starts, goals and sensor noise"),
+    policy: str = typer.Option("random", help="walk policy: random (a random goal in the first view)"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Walk the sim's maps and log every walk to MCAP (resumable: finished files are skipped)."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.pipeline.collect import CollectConfig, CollectError
+    from l2m.pipeline.collect import collect as run_collect
+
+    try:
+        config = CollectConfig(
+            maps=maps, walks_per_map=walks_per_map, walks_per_file=walks_per_file, resolution=resolution,
+            seed=seed, policy=policy, workers=workers,
+        )
+    except ValueError as exc:
+        fail(str(exc))
+    try:
+        report = run_collect(config, out, quiet=quiet)
+    except (CollectError, DatasetError, OSError) as exc:
+        fail(str(exc))
+    typer.echo(
+        f"collected {report['walks']} walks, {report['frames']} frames ({report['damage_events']} damage events, "
+        f"{report['bumps']} bumps) in {len(report['files'])} files under {out} "
+        f"({report['files_skipped']} already there; {report['frames_per_s']:.0f} frames/s)"
+    )
+
+
+@app.command()
+def inspect(path: Path = typer.Argument(..., help="an MCAP walk log")) -> None:
+    """Print a log's topics, schemas, message counts, duration, walks and events."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.pipeline.inspect_log import inspect_log
+
+    try:
+        summary = inspect_log(path)
+    except DatasetError as exc:
+        fail(str(exc))
+    if not summary.complete:
+        fail(f"{path}: truncated MCAP ({summary.cut}); readable: {summary.readable()}")
+    typer.echo("\n".join(summary.lines()))
+
+
+@app.command()
+def view(
+    out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
+    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s): SEED, train, test, A-B or A,B,C"),
+) -> None:
+    """Write pictures: a map's top-down view and a first-person walk (RGB | depth | ground truth)."""
+    from l2m.pipeline.view_world import view_map
+    from l2m.sim.maps import MapSpecError, parse_map_spec
+
+    if map_spec is None:
+        fail("say what to view: --map SEED")
+    try:
+        seeds = parse_map_spec(map_spec)
+    except MapSpecError as exc:
+        fail(str(exc))
+    for seed in seeds:
+        for path in view_map(seed, out):
+            typer.echo(f"wrote {path}")
+
+
 if __name__ == "__main__":
     app()

@@ -78,6 +78,12 @@ class PinholeCamera:
         return np.hstack([self.K, np.zeros((3, 1))])
 
     @property
+    def scanline_row(self) -> int:
+        """The centre depth scanline: the row through the horizon (odd heights) or just above it
+        (even heights). Its rays never slope down, so it sees only what is taller than the camera."""
+        return (self.height - 1) // 2
+
+    @property
     def vfov_deg(self) -> float:
         return math.degrees(2.0 * math.atan(self.cy / self.fy))
 

@@ -51,7 +51,7 @@ def generate_map(seed: int) -> WorldMap:
     rng = np.random.default_rng([seed, 20200426])
     width_m = _snap(rng.uniform(40.0, 80.0))
     height_m = _snap(rng.uniform(40.0, 80.0))
-    gw, gh = int(round(width_m / GRID_RES)), int(round(height_m / GRID_RES))
+    gw, gh = _cells(width_m), _cells(height_m)
 
     free = np.zeros((gh, gw), dtype=bool)
     region = np.full((gh, gw), -1, dtype=np.int16)  # room index, or -2 for hallways
@@ -63,8 +63,7 @@ def generate_map(seed: int) -> WorldMap:
     clearance = _distance_m(free)
     blocked = np.zeros_like(free)  # barrels and ledges, for spacing and passability
     barrels, ledges = _place_obstacles(rng, free, clearance, hallway, blocked)
-    solid_or_blocked = ~free | blocked
-    passable = _distance_m(~solid_or_blocked) >= AGENT_RADIUS
+    passable = passable_cells(free, blocked)
 
     dense = bool(rng.random() < 0.5)
     start = _pick_start(rng, rooms, passable)
@@ -74,29 +73,57 @@ def generate_map(seed: int) -> WorldMap:
     _clear_lava_near(floor, room_floor, start[:2], radius=1.5)
     nav_goal = _pick_nav_goal(rng, floor, passable, start)
     monsters = _place_monsters(rng, rooms, passable, floor, start, dense)
+    return assemble_world(seed, free, region, floor, blocked, barrels, ledges, start, nav_goal, monsters, rooms, rng)
 
+
+def passable_cells(free: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+    """Cells where the agent's centre fits: at least AGENT_RADIUS from walls, barrels and ledges."""
+    return _distance_m(free & ~blocked) >= AGENT_RADIUS
+
+
+def assemble_world(
+    seed: int,
+    free: np.ndarray,
+    region: np.ndarray,
+    floor: np.ndarray,
+    blocked: np.ndarray,
+    barrels: np.ndarray,
+    ledges: np.ndarray,
+    start: tuple[float, float, float],
+    nav_goal: tuple[float, float],
+    monsters: np.ndarray,
+    rooms: list,
+    rng: np.random.Generator,
+) -> WorldMap:
+    """Finish a map from its rasters: ground-truth navigability, wall segments, palette, hazard density.
+
+    free: (H, W) bool floor cells (not wall or pillar); region: (H, W) int16 room index
+    per free cell (-2 hallway); floor: (H, W) uint8 Floor values; blocked: (H, W) bool
+    cells under barrels and ledges.
+    """
+    passable = passable_cells(free, blocked)
     lava = floor == Floor.LAVA
     standable = passable & ~lava  # centre positions the body can take without damage
     reach = cv2.dilate(standable.astype(np.uint8), _disc(AGENT_RADIUS)).astype(bool)
     navigable = free & ~blocked & ~lava & reach
-
     walls, wall_colour = _extract_walls(free, region, rng.integers(0, N_WALL_COLOURS, size=len(rooms) + 1))
+    h, w = free.shape
     world = WorldMap(
         seed=seed,
-        size=(width_m, height_m),
+        size=(w * GRID_RES, h * GRID_RES),
         walls=walls,
         wall_colour=wall_colour,
-        ledges=ledges,
-        barrels=barrels,
+        ledges=np.asarray(ledges, np.float32).reshape(-1, 4),
+        barrels=np.asarray(barrels, np.float32).reshape(-1, 2),
         floor=floor,
         navigable=navigable,
         passable=passable,
         start=start,
         nav_goal=nav_goal,
-        monster_spawns=monsters,
+        monster_spawns=np.asarray(monsters, np.float32).reshape(-1, 2),
         palette=make_palette(rng),
         hazard_density=0.0,
-        rooms=np.asarray(rooms, dtype=np.float32),
+        rooms=np.asarray(rooms, dtype=np.float32).reshape(-1, 4),
     )
     object.__setattr__(world, "hazard_density", hazard_density(world))
     return world
