@@ -92,5 +92,38 @@ def view(
             typer.echo(f"wrote {path}")
 
 
+@app.command()
+def train(
+    dataset: Path = typer.Option(..., "--dataset", help="dataset directory written by label (manifest.json, data/*.parquet)"),
+    out: Path = typer.Option(..., "--out", help="run directory: last.pt, best.pt and train.json (one line per epoch)"),
+    arch: str = typer.Option("unet-small", help="network: unet-small (~0.5 M parameters) or unet-resnet18 (the paper's)"),
+    epochs: int = typer.Option(10, help="passes over the training maps"),
+    batch_size: int = typer.Option(32, help="frames per optimiser step"),
+    lr: float = typer.Option(2e-3, help="peak AdamW learning rate (linear warm-up, then cosine decay)"),
+    seed: int = typer.Option(0, help="seed of the weights, the data order and the flips"),
+    workers: int = typer.Option(1, help="processes decoding shards (0 = in the training process)"),
+    resume: bool = typer.Option(False, "--resume", help="continue OUT/last.pt after a kill; ends with the weights of an uninterrupted run"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Train the navigability model on a dataset's shards (split by map; a checkpoint after every epoch)."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.pipeline.train import TrainConfig, TrainError
+    from l2m.pipeline.train import train as run_train
+
+    config = TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, workers=workers, resume=resume)
+    try:
+        report = run_train(config, dataset, out, quiet=quiet)
+    except (TrainError, DatasetError, OSError) as exc:
+        fail(str(exc))
+    best = report["best"]
+    typer.echo(
+        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']}) for {report['epochs']} epochs "
+        f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best epoch {best['epoch']}: "
+        f"val loss {best['val_loss']:.4f}, masked accuracy {best['val_acc']:.3f}, "
+        f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
+        f"{report['checkpoint']}"
+    )
+
+
 if __name__ == "__main__":
     app()

@@ -1,0 +1,247 @@
+"""Stage 1, collect: self-supervised walks in the sim, logged to Foxglove-ready MCAP (DESIGN.md §4, §5, §12).
+
+    report = collect(CollectConfig(maps="0-3", walks_per_map=8), "runs/collect")
+
+Work unit = one map and a block of ``walks_per_file`` walks = one MCAP file,
+``m{map:04d}-w{first:04d}-{last:04d}.mcap``, written under a temporary name and
+renamed when complete. A re-run skips the finished files and redoes the rest;
+every walk's randomness derives from (seed, map, walk index) alone, so a
+resumed run, or one with more workers, writes the same bytes. ``DIR/collect.json``
+is the stage report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from l2m.datasets.errors import DatasetError
+from l2m.datasets.files import atomic_path, write_json_atomic
+from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter, read_metadata
+from l2m.sim.camera import PinholeCamera
+from l2m.sim.env import Env
+from l2m.sim.mapgen import generate_map
+from l2m.sim.maps import parse_map_spec
+from l2m.sim.types import EnvConfig, Feedback
+from l2m.sim.world import WorldMap
+
+from .executor import run_units
+from .progress import stage_progress
+from .walk_policy import POLICIES, WalkConfig, make_policy
+
+REPORT_NAME = "collect.json"
+START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands
+
+
+class CollectError(Exception):
+    """The output directory holds logs that this configuration would not write."""
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect. Every field but ``workers`` is recorded in each log's metadata."""
+
+    maps: str = "train"  # map seeds: "train" (0-59), "test" (1000-1014), "A-B" or "A,B,C"
+    walks_per_map: int = 20  # walks on each map (a walk is ~17 frames at the default WalkConfig)
+    walks_per_file: int = 20  # walks per work unit, i.e. per MCAP file
+    resolution: str = "96x72"  # camera image WxH [px]
+    seed: int = 0  # base seed: starts, goals and sensor noise derive from (seed, map, walk)
+    policy: str = "random"  # walk policy, one of walk_policy.POLICIES
+    walk: WalkConfig = field(default_factory=WalkConfig)
+    flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
+    workers: int = 1  # processes (execution only: never changes the output bytes)
+
+    def __post_init__(self) -> None:
+        problems = []
+        try:
+            parse_map_spec(self.maps)
+        except ValueError as exc:
+            problems.append(str(exc))
+        try:
+            PinholeCamera.from_resolution(self.resolution)
+        except ValueError as exc:
+            problems.append(str(exc))
+        if self.walks_per_map < 1 or self.walks_per_file < 1:
+            problems.append(f"walks_per_map and walks_per_file must be >= 1, got {self.walks_per_map}, {self.walks_per_file}")
+        if self.seed < 0:
+            problems.append(f"seed must be >= 0, got {self.seed}")
+        if self.policy not in POLICIES:
+            problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
+        if self.flush_every < 1 or self.workers < 1:
+            problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
+        if problems:
+            raise ValueError("invalid collect config: " + "; ".join(problems))
+
+    @property
+    def map_seeds(self) -> list[int]:
+        return parse_map_spec(self.maps)
+
+    @property
+    def env_config(self) -> EnvConfig:
+        camera = PinholeCamera.from_resolution(self.resolution)
+        return EnvConfig(width=camera.width, height=camera.height)
+
+
+@dataclass(frozen=True)
+class CollectUnit:
+    """One work unit: a map and a block of walks, written to ``path``. Plain and picklable."""
+
+    config: CollectConfig
+    map_seed: int
+    first_walk: int
+    num_walks: int
+    path: str
+
+    @property
+    def recipe(self) -> dict:
+        """Everything that determines this file's bytes; stored as the log's ``config`` metadata."""
+        cfg = self.config
+        return {
+            "stage": "collect",
+            "seed": cfg.seed,
+            "policy": cfg.policy,
+            "walk": dataclasses.asdict(cfg.walk),
+            "env": dataclasses.asdict(cfg.env_config),
+            "flush_every": cfg.flush_every,
+            "walks": [self.first_walk, self.first_walk + self.num_walks - 1],
+        }
+
+
+def plan_units(config: CollectConfig, out_dir: str | Path) -> list[CollectUnit]:
+    """The work units of ``config``, in map then walk order."""
+    out_dir = Path(out_dir)
+    units = []
+    for map_seed in config.map_seeds:
+        for first in range(0, config.walks_per_map, config.walks_per_file):
+            n = min(config.walks_per_file, config.walks_per_map - first)
+            name = f"m{map_seed:04d}-w{first:04d}-{first + n - 1:04d}.mcap"
+            units.append(CollectUnit(config, map_seed, first, n, str(out_dir / name)))
+    return units
+
+
+def walk_seeds(seed: int, map_seed: int, walk_index: int) -> tuple[int, int]:
+    """(env seed, policy seed) of one walk: independent of how walks are grouped into files."""
+    env_seed, policy_seed = np.random.SeedSequence([seed, map_seed, walk_index]).generate_state(2)
+    return int(env_seed), int(policy_seed)
+
+
+def _run_walk(env: Env, log: WalkLogWriter, config: CollectConfig, map_seed: int, walk_index: int) -> None:
+    env_seed, policy_seed = walk_seeds(config.seed, map_seed, walk_index)
+    policy = make_policy(config.policy, env.camera, config.walk, np.random.default_rng(policy_seed))
+    # A start facing a wall sees no floor to walk to: draw another start (env's own rng, so still seeded).
+    for attempt in range(START_TRIES):
+        obs, info = env.reset(seed=env_seed if attempt == 0 else None, options={"random_start": True})
+        goal = policy.reset(obs)
+        if goal is not None:
+            break
+    log.begin_walk(walk_index, goal)
+    feedback = Feedback(damage=0.0, bump=False, health=env.config.health)
+    step = 0
+    while True:
+        action, end = policy.act(obs, feedback) if goal is not None else (None, "stuck")
+        events = []
+        if feedback.damage > 0:
+            events.append(WalkEvent(step, "damage", float(feedback.damage)))
+        if feedback.bump:
+            events.append(WalkEvent(step, "bump"))
+        if end:
+            events.append(WalkEvent(step, end))
+        log.write_frame(step, obs, feedback, info, action, events)
+        if action is None:
+            return
+        obs, feedback, info = env.step(action)
+        step += 1
+
+
+@functools.lru_cache(maxsize=2)
+def _map(seed: int) -> WorldMap:
+    """A process's recent maps: consecutive units of one map generate it once (a WorldMap is immutable data)."""
+    return generate_map(seed)
+
+
+def collect_unit(unit: CollectUnit) -> dict[str, int]:
+    """Collect one unit's walks into its MCAP file; returns the file's counts (walks, frames, events)."""
+    cfg = unit.config
+    world = _map(unit.map_seed)
+    # A fresh Env per unit: physics state left over from another unit would change this file's bytes.
+    env = Env(world, cfg.env_config)
+    with atomic_path(unit.path) as tmp:
+        with WalkLogWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=unit.recipe, world=world, flush_every=cfg.flush_every) as log:
+            for walk_index in range(unit.first_walk, unit.first_walk + unit.num_walks):
+                _run_walk(env, log, cfg, unit.map_seed, walk_index)
+    return dict(log.counts)
+
+
+def _finished_counts(unit: CollectUnit) -> dict[str, int] | None:
+    """The counts of a unit already on disk, None if it must be (re)collected."""
+    path = Path(unit.path)
+    if not path.is_file():
+        return None
+    try:
+        meta = read_metadata(path)
+    except DatasetError:
+        return None  # a damaged file is collected again
+    info, counts = meta.get(METADATA_NAME), meta.get(COUNTS_NAME)
+    if info is None or counts is None:
+        return None
+    if json.loads(info.get("config", "null")) != unit.recipe:
+        raise CollectError(
+            f"{path}: collected with another configuration than this run's; "
+            "use a new output directory or delete the file"
+        )
+    return {k: int(v) for k, v in counts.items()}
+
+
+def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) -> dict:
+    """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
+
+    Finished files are skipped, so calling it again resumes an interrupted run.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    units = plan_units(config, out_dir)
+    totals: dict[str, int] = {}
+    files_skipped = frames_now = 0
+    todo = []
+    for unit in units:
+        counts = _finished_counts(unit)
+        if counts is None:
+            todo.append(unit)
+        else:
+            files_skipped += 1
+            for k, v in counts.items():
+                totals[k] = totals.get(k, 0) + v
+    start = time.perf_counter()
+    with stage_progress(quiet=quiet) as progress:
+        task = progress.add_task("collect walks", total=config.walks_per_map * len(config.map_seeds), rate="")
+        progress.update(task, completed=totals.get("walks", 0))
+        for unit, counts in run_units(collect_unit, todo, config.workers):
+            for k, v in counts.items():
+                totals[k] = totals.get(k, 0) + v
+            frames_now += counts["frames"]
+            rate = frames_now / max(time.perf_counter() - start, 1e-9)
+            progress.update(task, advance=counts["walks"], rate=f"{rate:,.0f} frames/s")
+    seconds = time.perf_counter() - start
+    report = {
+        "stage": "collect",
+        "out_dir": str(out_dir),
+        "config": dataclasses.asdict(config),
+        "walks": totals.get("walks", 0),
+        "frames": totals.get("frames", 0),
+        "damage_events": totals.get("damage", 0),
+        "bumps": totals.get("bump", 0),
+        "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
+        "files": sorted(Path(u.path).name for u in units),
+        "files_written": len(todo),
+        "files_skipped": files_skipped,
+        "seconds": round(seconds, 3),
+        "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
+    }
+    write_json_atomic(out_dir / REPORT_NAME, report)
+    return report
