@@ -250,3 +250,22 @@ def test_image_size_disagreeing_with_the_calibration_is_an_error(tmp_path):
         log.write_frame(0, obs, fb, info, None)
     with pytest.raises(LogError, match=r"/camera/rgb is 64x48 rgb8, calibration says 32x24"):
         list(read_walks(path))
+
+
+def test_foxglove_layout_shows_only_topics_of_the_contract():
+    import json
+    import re
+    from pathlib import Path
+
+    layout = json.loads((Path(T.__file__).parent / "foxglove_layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    referenced = set(re.findall(r'"(/[a-z_/]+)', text))
+    assert referenced <= {spec.topic for spec in T.TOPICS}
+    assert {T.RGB, T.DEPTH, T.NAVIGABILITY, T.SCENE, T.MONSTERS, T.CALIBRATION, T.FEEDBACK} <= referenced
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+    transforms = layout["configById"]["3D!scene"]["transforms"]
+    assert transforms["frame:agent"]["visible"] and transforms["frame:agent_true"]["visible"]
