@@ -362,6 +362,28 @@ def encode_json(obj: dict) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
+def _number(x: float) -> str:
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"JSON has no encoding for {x}")
+    return repr(x)
+
+
+# The two JSON messages of every step are formatted directly: json.dumps costs ~5 us each.
+# Walk ids are [a-z0-9-] only, so they need no escaping.
+
+
+def feedback_json(walk_id: str, step: int, damage: float, bump: bool, health: float) -> bytes:
+    """An /agent/feedback message."""
+    bump_text = "true" if bump else "false"
+    return f'{{"walk_id":"{walk_id}","step":{int(step)},"damage":{_number(damage)},"bump":{bump_text},"health":{_number(health)}}}'.encode()
+
+
+def action_json(walk_id: str, step: int, action: int) -> bytes:
+    """An /agent/action message."""
+    return f'{{"walk_id":"{walk_id}","step":{int(step)},"action":{int(action)},"name":"{ACTIONS[action]}"}}'.encode()
+
+
 def _rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
     """Cover a (H, W) bool raster with axis-aligned cell rectangles (ix0, iy0, ix1, iy1), ends exclusive.
 

@@ -37,7 +37,7 @@ from mcap.writer import CompressionType, Writer
 
 import l2m
 from l2m.sim.camera import PinholeCamera
-from l2m.sim.types import ACTIONS, Feedback, Observation, StepInfo
+from l2m.sim.types import Feedback, Observation, StepInfo
 from l2m.sim.world import WorldMap
 
 from . import topics as T
@@ -229,10 +229,9 @@ class WalkLogWriter:
         self._add(T.NAVIGABILITY, t, enc.navigability(info.navigability, t))
         self._add(T.TF, t, enc.transforms(obs.odometry, info.true_pose, t))
         self._add(T.ODOMETRY, t, enc.pose(obs.odometry, t))
-        fb = {"walk_id": self._walk_id, "step": step, "damage": float(feedback.damage), "bump": bool(feedback.bump), "health": float(feedback.health)}
-        self._add(T.FEEDBACK, t, T.encode_json(fb))
+        self._add(T.FEEDBACK, t, T.feedback_json(self._walk_id, step, feedback.damage, feedback.bump, feedback.health))
         if action is not None:
-            self._add(T.ACTION, t, T.encode_json({"walk_id": self._walk_id, "step": step, "action": int(action), "name": ACTIONS[action]}))
+            self._add(T.ACTION, t, T.action_json(self._walk_id, step, action))
         self._add(T.MONSTERS, t, enc.monsters(info.monsters, t))
         for event in events:
             self._event(t, event)
