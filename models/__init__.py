@@ -3,23 +3,28 @@
 from .inference import CHECKPOINT_FORMAT, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
 from .loss import masked_bce, masked_bce_terms
 from .metrics import SegmentationCounts
+from .precision import DTYPES, autocast, cpu_has_native_bf16, resolve_dtype
 from .unet import ARCHS, DEFAULT_ARCH, IN_CHANNELS, ModelError, RGBDNet, build_model, count_parameters
 
 __all__ = [
     "ARCHS",
     "CHECKPOINT_FORMAT",
     "DEFAULT_ARCH",
+    "DTYPES",
     "IN_CHANNELS",
     "ModelError",
     "RGBDNet",
     "SegmentationCounts",
+    "autocast",
     "build_model",
     "count_parameters",
+    "cpu_has_native_bf16",
     "load_model",
     "masked_bce",
     "masked_bce_terms",
     "model_from_checkpoint",
     "predict",
     "read_checkpoint",
+    "resolve_dtype",
     "rgbd_from_observation",
 ]

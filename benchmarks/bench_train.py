@@ -1,0 +1,87 @@
+"""Training samples/s and batch-1 inference frames/s of both networks, on 2 threads.
+
+One JSON line per (architecture, resolution). A training step is what
+``l2m.pipeline.train`` does per batch (channels_last, bf16 autocast where the
+CPU has native bf16, masked BCE, AdamW); the frames are random tensors, so
+this measures the network, not the shard decoding. Inference is ``predict``
+on one (4, H, W) frame, as the planner calls it. Each figure is measured after
+a warm-up (a fresh process's first steps are slow), over several short
+windows; the best window is reported (a busy neighbour process should not
+decide it) with the median beside it. Target: >= 200 samples/s for unet-small
+at 96x72.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+
+from l2m.models import autocast, build_model, count_parameters, masked_bce, predict, resolve_dtype
+
+THREADS = 2
+BATCH = 32  # the train stage's default batch size
+WARMUP_S = 1.0  # seconds of untimed steps first
+WINDOWS = 4  # timed windows per figure
+WINDOW_S = 0.6  # seconds per window (at least one call)
+
+
+def rates(fn: Callable[[], None], items_per_call: int) -> tuple[float, float]:
+    """(best, median) items/s over ``WINDOWS`` windows of repeated ``fn()``, after a warm-up."""
+    start = time.perf_counter()
+    while time.perf_counter() - start < WARMUP_S:
+        fn()
+    measured = []
+    for _ in range(WINDOWS):
+        calls, t0 = 0, time.perf_counter()
+        while calls == 0 or time.perf_counter() - t0 < WINDOW_S:
+            fn()
+            calls += 1
+        measured.append(calls * items_per_call / (time.perf_counter() - t0))
+    return max(measured), statistics.median(measured)
+
+
+def bench(arch: str, width: int, height: int, dtype: str) -> dict:
+    torch.manual_seed(0)
+    model = build_model(arch).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    x = torch.rand(BATCH, 4, height, width).contiguous(memory_format=torch.channels_last)
+    label = torch.randint(0, 3, (BATCH, height, width), dtype=torch.uint8)
+    weight = torch.rand(BATCH, height, width)
+
+    def train_step() -> None:
+        with autocast(dtype):
+            logits = model(x)
+        loss = masked_bce(logits, label, weight)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    train_best, train_median = rates(train_step, BATCH)
+    model.eval()
+    frame = torch.rand(4, height, width)
+    infer_best, infer_median = rates(lambda: predict(model, frame), 1)
+    return {
+        "bench": "train",
+        "arch": arch,
+        "resolution": f"{width}x{height}",
+        "samples_per_s": round(train_best, 1),
+        "samples_per_s_median": round(train_median, 1),
+        "infer_fps_b1": round(infer_best, 1),
+        "infer_fps_b1_median": round(infer_median, 1),
+        "dtype": dtype,
+        "batch": BATCH,
+        "threads": THREADS,
+        "parameters": count_parameters(model),
+    }
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(THREADS)
+    dtype = resolve_dtype("auto")
+    for arch in ("unet-small", "unet-resnet18"):
+        for width, height in ((64, 48), (96, 72)):
+            print(json.dumps(bench(arch, width, height, dtype)), flush=True)
