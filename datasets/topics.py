@@ -64,7 +64,7 @@ ACTION = "/agent/action"
 FEEDBACK = "/agent/feedback"
 GOAL = "/walk/goal"
 EVENTS = "/walk/events"
-SCENE = "/gt/scene"  # static map geometry, at each walk start
+SCENE = "/gt/scene"  # static map geometry, once per file (with the first walk)
 MONSTERS = "/gt/monsters"  # monsters, every step (own topic: a seek in Foxglove backfills one message per topic)
 NAVIGABILITY = "/gt/navigability"
 
@@ -423,31 +423,40 @@ _DECOR_RGBA = (0.3, 0.55, 1.0, 0.6)
 _WALL_THICKNESS = 0.1  # drawn thickness of a wall segment [m]
 
 
-def static_scene(world: WorldMap, t_ns: int) -> bytes:
-    """SceneUpdate of the map's static ground truth: walls, ledges, barrels, lava and decorative patches."""
-    update = SceneUpdate()
-    entity = update.entities.add(frame_id=WORLD_FRAME, id="map")
-    _set_stamp(entity.timestamp, t_ns)
-    for segments, height, rgba in ((world.walls, WALL_HEIGHT, _WALL_RGBA), (world.ledges, LEDGE_HEIGHT, _LEDGE_RGBA)):
-        for x0, y0, x1, y1 in np.asarray(segments, np.float64).reshape(-1, 4).tolist():
-            length = math.hypot(x1 - x0, y1 - y0)
-            centre = ((x0 + x1) / 2.0, (y0 + y1) / 2.0, height / 2.0)
-            _add_box(entity, centre, (length, _WALL_THICKNESS, height), math.atan2(y1 - y0, x1 - x0), rgba)
-    for x, y in np.asarray(world.barrels, np.float64).reshape(-1, 2).tolist():
-        cyl = entity.cylinders.add()
-        cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = x, y, BARREL_HEIGHT / 2.0
-        cyl.pose.orientation.w = 1.0
-        cyl.size.x = cyl.size.y = 2.0 * BARREL_RADIUS
-        cyl.size.z = BARREL_HEIGHT
-        cyl.bottom_scale = cyl.top_scale = 1.0
-        cyl.color.r, cyl.color.g, cyl.color.b, cyl.color.a = _BARREL_RGBA
-    floor = world.floor
-    patches = ((floor == Floor.LAVA, _LAVA_RGBA), ((floor >= Floor.DECOR) & (floor < Floor.ROOM), _DECOR_RGBA))
-    for mask, rgba in patches:
-        for ix0, iy0, ix1, iy1 in _rectangles(mask):
-            centre = ((ix0 + ix1) * GRID_RES / 2.0, (iy0 + iy1) * GRID_RES / 2.0, 0.005)
-            _add_box(entity, centre, ((ix1 - ix0) * GRID_RES, (iy1 - iy0) * GRID_RES, 0.01), 0.0, rgba)
-    return update.SerializeToString()
+class StaticScene:
+    """The map's static ground truth as a SceneUpdate: walls, ledges, barrels, lava and decorative patches.
+
+    Built once per map (hundreds of primitives); :meth:`encode` only prepends the timestamp.
+    """
+
+    def __init__(self, world: WorldMap) -> None:
+        entity = SceneEntity(frame_id=WORLD_FRAME, id="map")
+        for segments, height, rgba in ((world.walls, WALL_HEIGHT, _WALL_RGBA), (world.ledges, LEDGE_HEIGHT, _LEDGE_RGBA)):
+            for x0, y0, x1, y1 in np.asarray(segments, np.float64).reshape(-1, 4).tolist():
+                length = math.hypot(x1 - x0, y1 - y0)
+                centre = ((x0 + x1) / 2.0, (y0 + y1) / 2.0, height / 2.0)
+                _add_box(entity, centre, (length, _WALL_THICKNESS, height), math.atan2(y1 - y0, x1 - x0), rgba)
+        for x, y in np.asarray(world.barrels, np.float64).reshape(-1, 2).tolist():
+            cyl = entity.cylinders.add()
+            cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = x, y, BARREL_HEIGHT / 2.0
+            cyl.pose.orientation.w = 1.0
+            cyl.size.x = cyl.size.y = 2.0 * BARREL_RADIUS
+            cyl.size.z = BARREL_HEIGHT
+            cyl.bottom_scale = cyl.top_scale = 1.0
+            cyl.color.r, cyl.color.g, cyl.color.b, cyl.color.a = _BARREL_RGBA
+        floor = world.floor
+        patches = ((floor == Floor.LAVA, _LAVA_RGBA), ((floor >= Floor.DECOR) & (floor < Floor.ROOM), _DECOR_RGBA))
+        for mask, rgba in patches:
+            for ix0, iy0, ix1, iy1 in _rectangles(mask):
+                centre = ((ix0 + ix1) * GRID_RES / 2.0, (iy0 + iy1) * GRID_RES / 2.0, 0.005)
+                _add_box(entity, centre, ((ix1 - ix0) * GRID_RES, (iy1 - iy0) * GRID_RES, 0.01), 0.0, rgba)
+        self._fields = entity.SerializeToString()
+        self._stamp_key = _field_key(SceneEntity, "timestamp")
+        self._entities_key = _field_key(SceneUpdate, "entities")
+
+    def encode(self, t_ns: int) -> bytes:
+        stamp = _timestamp_body(t_ns)
+        return _length_delimited(self._entities_key, self._stamp_key + _varint(len(stamp)) + stamp + self._fields)
 
 
 # Decoding: the reader side of the same messages.

@@ -27,11 +27,11 @@ from typing import BinaryIO
 import mcap.writer
 import numpy as np
 import zstandard
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, Metadata, Schema
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
@@ -108,8 +108,8 @@ class _Zstd1:
 
     mcap's Writer compresses every chunk with ``zstandard.compress`` at level 3
     and offers no way to choose. Walk logs are dominated by noisy 16-bit depth,
-    which level 1 compresses twice as fast for ~4 % more bytes (measured at
-    96x72), and compression is then the largest cost of collect after the sim.
+    which level 1 compresses 1.4x faster for ~5 % more bytes (measured on sim
+    frames at 96x72); compression is the largest cost of writing a frame.
     """
 
     _compressor = zstandard.ZstdCompressor(level=1)
@@ -135,7 +135,7 @@ class WalkLogWriter:
     path: the file to write (collect passes ``atomic_path``'s temporary name)
     camera: the camera model of every frame
     map_seed, config: recorded in the ``l2m`` metadata with the code version
-    world: the map, for the static ``/gt/scene`` at each walk start (None: no scene)
+    world: the map, for the static ``/gt/scene`` logged with the first walk (None: no scene)
     flush_every: close a chunk after this many frames (a killed writer loses at most these)
     """
 
@@ -156,7 +156,6 @@ class WalkLogWriter:
         self._flush_every = flush_every
         self._encoder = T.MessageEncoder(camera)
         self._world = world
-        self._scene: bytes | None = None  # serialised once, logged at each walk start
         self._file: BinaryIO = open(self.path, "wb")
         # Chunks are closed by frame count (flush_every) in flush(); the size cap is never reached.
         self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD)
@@ -191,14 +190,14 @@ class WalkLogWriter:
         self._writer.add_message(self._channels[topic], t_ns, data, t_ns)
 
     def begin_walk(self, walk_index: int, goal: tuple[float, float, float] | None = None) -> str:
-        """Start a walk at the next frame: calibration, static scene, goal, and the ``start`` event. Returns its id."""
+        """Start a walk at the next frame: calibration, goal, the ``start`` event (and, for the first walk of
+        the file, the static scene). Returns the walk's id."""
         t = self.log_time_ns
         self._walk_id, self._walk_index = walk_id(self.map_seed, walk_index), walk_index
         self._add(T.CALIBRATION, t, self._encoder.calibration(t))
-        if self._world is not None:
-            if self._scene is None:
-                self._scene = T.static_scene(self._world, t)
-            self._add(T.SCENE, t, self._scene)
+        if self._world is not None and self.counts["walks"] == 0:
+            # Once per file: 50-100 kB of primitives; a Foxglove seek backfills the latest message per topic.
+            self._add(T.SCENE, t, T.StaticScene(self._world).encode(t))
         if goal is not None:
             self._add(T.GOAL, t, self._encoder.pose(goal, t))
         self._event(t, WalkEvent(0, "start"))
@@ -222,6 +221,9 @@ class WalkLogWriter:
         (None ends the walk), the frame's events, and the ground truth under ``/gt/``."""
         if self._walk_id is None:
             raise RuntimeError("write_frame before begin_walk")
+        for event in events:
+            if event.kind not in T.EVENT_KINDS[1:]:  # "start" is begin_walk's
+                raise ValueError(f"event kind must be one of {', '.join(T.EVENT_KINDS[1:])}, got {event.kind!r}")
         t = self.log_time_ns
         enc = self._encoder
         self._add(T.RGB, t, enc.rgb(obs.rgb, t))

@@ -96,6 +96,8 @@ def test_inspect_reports_a_log_and_fails_in_one_line_on_bad_ones(tmp_path):
     summary = inspect_log(log)
     assert summary.complete and summary.walks == 2 and summary.frames == report["frames"]
     assert {t.topic: t.schema for t in summary.topics}[T.RGB] == "foxglove.RawImage"
+    counts = {t.topic: t.messages for t in summary.topics}
+    assert counts[T.SCENE] == 1 and counts[T.CALIBRATION] == 2 and counts[T.MONSTERS] == summary.frames
     ok = run_cli("inspect", str(log))
     assert ok.returncode == 0 and "/camera/rgb" in ok.stdout and "2 walks" in ok.stdout
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -170,7 +169,9 @@ def test_static_scene_covers_the_hazard_patches_exactly():
         assert not covered[iy0:iy1, ix0:ix1].any()
         covered[iy0:iy1, ix0:ix1] = True
     assert np.array_equal(covered, mask)
-    (entity,) = SceneUpdate.FromString(T.static_scene(world, T.LOG_EPOCH_NS)).entities
+    t = T.LOG_EPOCH_NS + 3 * T.STEP_NS
+    (entity,) = SceneUpdate.FromString(T.StaticScene(world).encode(t)).entities
+    assert (entity.id, entity.frame_id, entity.timestamp.seconds, entity.timestamp.nanos) == ("map", "world", t // 10**9, t % 10**9)
     assert len(entity.cubes) == 2 + 1 + 1 + 1  # walls, ledge, one lava rectangle, one decor rectangle
     assert len(entity.cylinders) == 1
 
