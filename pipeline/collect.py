@@ -219,8 +219,9 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
                 totals[k] = totals.get(k, 0) + v
     start = time.perf_counter()
     with stage_progress(quiet=quiet) as progress:
-        task = progress.add_task("collect walks", total=config.walks_per_map * len(config.map_seeds), rate="")
-        progress.update(task, completed=totals.get("walks", 0))
+        # walks already on disk start the bar without counting towards the speed, hence the ETA
+        total = config.walks_per_map * len(config.map_seeds)
+        task = progress.add_task("collect walks", total=total, completed=totals.get("walks", 0), rate="")
         for unit, counts in run_units(collect_unit, todo, config.workers):
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
