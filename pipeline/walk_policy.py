@@ -52,9 +52,15 @@ def floor_points(depth: np.ndarray, pose: tuple[float, float, float], camera: Pi
     Depth is lifted with the camera model at the estimated pose; pixels with no
     reading (depth 0) are skipped. ``range`` is the horizontal distance from the camera.
     """
-    points = camera_to_world(camera.lift_image(depth), pose, camera.mount_height)  # (H, W, 3)
-    on_floor = (np.abs(points[..., 2]) < tolerance) & (depth > 0)
-    return np.column_stack([points[on_floor][:, :2], depth[on_floor]])
+    # Height above the floor of each pixel's point, from the lift relation Y = ty * range / sqrt(1 + tx^2),
+    # evaluated for the whole image at once; only the floor pixels are then lifted to the world.
+    tx = camera.column_tangents()[None, :]
+    ty = camera.row_tangents()[:, None]
+    height = camera.mount_height - ty * depth / np.sqrt(1.0 + tx * tx)  # (H, W)
+    v, u = np.nonzero((np.abs(height) < tolerance) & (depth > 0))
+    ranges = depth[v, u]
+    points = camera_to_world(camera.lift(u + 0.5, v + 0.5, ranges), pose, camera.mount_height)  # (N, 3)
+    return np.column_stack([points[:, :2], ranges])
 
 
 class RandomGoalWalk:
