@@ -270,3 +270,23 @@ def test_foxglove_layout_shows_only_topics_of_the_contract():
     assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
     transforms = layout["configById"]["3D!scene"]["transforms"]
     assert transforms["frame:agent"]["visible"] and transforms["frame:agent_true"]["visible"]
+
+
+def test_every_message_decodes_with_the_schema_stored_in_the_file(tmp_path):
+    import json
+
+    from mcap_protobuf.decoder import DecoderFactory
+
+    path = tmp_path / "log.mcap"
+    write_log(path)
+    seen = set()
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        protobuf_topics = [s.topic for s in T.TOPICS if s.message_encoding == "protobuf"]
+        for schema, channel, _, decoded in reader.iter_decoded_messages(topics=protobuf_topics):
+            assert type(decoded).DESCRIPTOR.full_name == schema.name  # a class rebuilt from the file's descriptors
+            seen.add(channel.topic)
+        for _, channel, message in reader.iter_messages(topics=[s.topic for s in T.TOPICS if s.message_encoding == "json"]):
+            assert isinstance(json.loads(message.data), dict)
+            seen.add(channel.topic)
+    assert seen == {s.topic for s in T.TOPICS}
