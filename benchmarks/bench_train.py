@@ -4,7 +4,8 @@ One JSON line per (architecture, resolution). A training step is what
 ``l2m.pipeline.train`` does per batch (channels_last, bf16 autocast where the
 CPU has native bf16, masked BCE, AdamW); the frames are random tensors, so
 this measures the network, not the shard decoding. Inference is ``predict``
-on one (4, H, W) frame, as the planner calls it. Each figure is measured after
+on one (4, H, W) frame, as the planner calls it, fp32, plain and with batch
+norm folded (``load_model(path, fuse=True)``). Each figure is measured after
 a warm-up (a fresh process's first steps are slow), over several short
 windows; the best window is reported (a busy neighbour process should not
 decide it) with the median beside it. Target: >= 200 samples/s for unet-small
@@ -20,7 +21,7 @@ from collections.abc import Callable
 
 import torch
 
-from l2m.models import autocast, build_model, count_parameters, masked_bce, predict, resolve_dtype
+from l2m.models import autocast, build_model, count_parameters, fuse_batch_norm, masked_bce, predict, resolve_dtype
 
 THREADS = 2
 BATCH = 32  # the train stage's default batch size
@@ -64,6 +65,8 @@ def bench(arch: str, width: int, height: int, dtype: str) -> dict:
     model.eval()
     frame = torch.rand(4, height, width)
     infer_best, infer_median = rates(lambda: predict(model, frame), 1)
+    fused = fuse_batch_norm(model).to(memory_format=torch.channels_last)
+    fused_best, _ = rates(lambda: predict(fused, frame), 1)
     return {
         "bench": "train",
         "arch": arch,
@@ -72,6 +75,7 @@ def bench(arch: str, width: int, height: int, dtype: str) -> dict:
         "samples_per_s_median": round(train_median, 1),
         "infer_fps_b1": round(infer_best, 1),
         "infer_fps_b1_median": round(infer_median, 1),
+        "infer_fps_b1_fused": round(fused_best, 1),
         "dtype": dtype,
         "batch": BATCH,
         "threads": THREADS,

@@ -1,6 +1,6 @@
 """Networks, loss, metrics and inference for per-pixel navigability (tensors in, tensors out; no files but checkpoints)."""
 
-from .inference import CHECKPOINT_FORMAT, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
+from .inference import CHECKPOINT_FORMAT, fuse_batch_norm, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
 from .loss import masked_bce, masked_bce_terms
 from .metrics import SegmentationCounts
 from .precision import DTYPES, autocast, cpu_has_native_bf16, resolve_dtype
@@ -18,6 +18,7 @@ __all__ = [
     "autocast",
     "build_model",
     "count_parameters",
+    "fuse_batch_norm",
     "cpu_has_native_bf16",
     "load_model",
     "masked_bce",

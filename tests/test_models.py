@@ -23,6 +23,15 @@ from l2m.models import (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One intra-op thread: on a shared 2-core machine two OpenMP threads can wait on each other 100x longer than they compute."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def random_labels(shape: tuple[int, ...], seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     label = torch.randint(0, 3, shape, generator=g, dtype=torch.uint8)
@@ -181,6 +190,22 @@ def test_load_model_round_trip(tmp_path) -> None:
     loaded = load_model(tmp_path / "m.pt")
     assert not loaded.training and loaded.arch == "unet-small"
     torch.testing.assert_close(predict(loaded, x), predict(model, x))
+    fused = load_model(tmp_path / "m.pt", fuse=True)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    torch.testing.assert_close(predict(fused, x), predict(model, x), atol=1e-5, rtol=0)
+
+
+def test_fusing_batch_norm_keeps_the_resnet_predictions() -> None:
+    from l2m.models import fuse_batch_norm
+
+    torch.manual_seed(0)
+    model = build_model("unet-resnet18")
+    x = torch.rand(2, 4, 40, 48)
+    model(x)  # move the batch-norm statistics
+    fused = fuse_batch_norm(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())  # the original is untouched
+    torch.testing.assert_close(predict(fused, x), predict(model, x), atol=1e-4, rtol=0)
 
 
 def test_load_model_refuses_other_files_in_one_line(tmp_path) -> None:
@@ -213,3 +238,12 @@ def test_segmentation_counts() -> None:
     assert summary["recall_gt"] == pytest.approx(2 / 3)
     assert summary["labelled_pixels"] == 3 and summary["frames"] == 1
     assert SegmentationCounts().summary()["acc"] is None
+
+
+def test_dtype_is_detected_not_assumed() -> None:
+    from l2m.models import cpu_has_native_bf16, resolve_dtype
+
+    assert resolve_dtype("fp32") == "fp32" and resolve_dtype("bf16") == "bf16"
+    assert resolve_dtype("auto") == ("bf16" if cpu_has_native_bf16() else "fp32")
+    with pytest.raises(ModelError, match="dtype"):
+        resolve_dtype("fp16")
