@@ -41,8 +41,7 @@ from l2m.sim.camera import PinholeCamera, camera_to_world
 UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
 LABEL_NAMES: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
 
-CELL = 0.25  # m, side of the bucket grid that lists the points a pixel is tested against
-FINE = 0.05  # m, side of the raster that marks where any disc can reach (CELL / FINE is whole)
+CELL = 0.05  # m, side of the raster cells that mark where any disc can reach
 FRAMES_PER_CHUNK = 16  # frames lifted at once: bounds the working memory of long walks
 
 
@@ -152,82 +151,33 @@ def _thin(xy: np.ndarray, distance: float) -> np.ndarray:
     return np.asarray(kept, dtype=np.float64).reshape(-1, 2)
 
 
-class _DiscGrid:
-    """Where the discs can reach, at two resolutions, relative to one corner ``origin``.
+class _Raster:
+    """A fine raster (``CELL``) marking every cell that some disc can touch, over the discs' bounding box.
 
-    - A fine raster (``FINE``) marks every cell that any disc can touch: most
-      pixels of a frame are dismissed by one lookup.
-    - A bucket grid (``CELL``) lists, per cell, the centres of the points whose
-      reach square overlaps it, so a pixel is tested exactly against a few.
-      Three tables: non-navigable points (reach = radius), navigable points
-      (reach = navigable radius), and navigable points again with the reach of
-      the largest non-navigable disc, for the few floor pixels inside a
-      non-navigable disc that must find every traversed pose nearer than that
-      disc's centre (``nearest_decides``).
-
-    Exact (the raster is conservative), and KD-free. Padding slots hold a centre
-    infinitely far away.
+    A cell is marked if its centre lies within radius + half a cell diagonal of
+    a disc's centre, so every pixel inside a disc falls on a marked cell: the
+    raster dismisses most pixels of a frame with one lookup and never a
+    labelled one. A margin of unmarked cells surrounds the marked ones, so
+    index 0 is unmarked and stands for "outside".
     """
 
-    def __init__(self, points: LabelPoints, nav_radius: float) -> None:
-        wide = float(points.radius.max())  # reach of a navigable point seen from inside a non-navigable disc
-        reach = np.where(points.navigable, wide, points.radius)
-        lo = (points.xy - reach[:, None]).min(axis=0) - CELL
-        hi = (points.xy + reach[:, None]).max(axis=0) + CELL
-        self.origin = lo  # (2,) float64 world xy of the grids' corner
-        self.nx, self.ny = np.ceil((hi - lo) / CELL).astype(int).tolist()
-        self.ratio = round(CELL / FINE)
-        self.fine_nx, self.fine_ny = self.nx * self.ratio, self.ny * self.ratio
-        rel = points.xy - lo
-
-        # Fine raster: a cell is marked if its centre lies within radius + half a diagonal of a disc's centre.
-        self.fine = np.zeros(self.fine_ny * self.fine_nx, dtype=bool)
-        cells, pid = _cells_under(rel, points.radius, FINE, self.fine_nx)
-        centre = (np.stack([cells % self.fine_nx, cells // self.fine_nx], axis=-1) + 0.5) * FINE
-        gap2 = ((centre - rel[pid]) ** 2).sum(axis=-1)
-        self.fine[cells[gap2 <= (points.radius[pid] + FINE * np.sqrt(0.5)) ** 2]] = True
-
-        nav = points.navigable
-        n_nav = int(nav.sum())
-        self.nav_x, self.nav_y = self._table(rel[nav], np.full(n_nav, nav_radius))  # (Kn, cells) float32 centres
-        self.wide_x, self.wide_y = self._table(rel[nav], np.full(n_nav, wide))  # (Kw, cells)
-        self.non_x, self.non_y = self._table(rel[~nav], reach[~nav])  # (Kh, cells)
-        self.non_r2 = self._table(rel[~nav], reach[~nav], values=points.radius[~nav] ** 2)[0]
-
-    def _table(self, rel: np.ndarray, reach: np.ndarray, values: np.ndarray | None = None):
-        """Per bucket cell, the x and y (or ``values``) of the points whose reach square overlaps it.
-
-        Tables are (K, cells): numpy reduces across a short trailing axis ~50x
-        slower than across a leading one.
-        """
-        n_cells = self.nx * self.ny
-        cells, pid = _cells_under(rel, reach, CELL, self.nx)
-        order = np.lexsort((pid, cells))
-        cells, pid = cells[order], pid[order]
-        first = np.searchsorted(cells, cells)  # index of each cell's first entry
-        rank = np.arange(len(cells)) - first
-        k = int(rank.max()) + 1 if len(cells) else 1
-        cols = [rel[:, 0], rel[:, 1]] if values is None else [values]
-        fill = np.inf if values is None else -1.0
-        tables = []
-        for col in cols:
-            t = np.full((k, n_cells), fill, dtype=np.float32)
-            t[rank, cells] = col[pid]
-            tables.append(t)
-        return tables
-
-
-def _cells_under(rel: np.ndarray, reach: np.ndarray, size: float, nx: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat indices of the cells (side ``size``, ``nx`` per row) under each point's reach square, and whose point."""
-    c0 = np.floor((rel - reach[:, None]) / size).astype(np.int64)
-    c1 = np.floor((rel + reach[:, None]) / size).astype(np.int64)
-    span = c1 - c0 + 1  # (P, 2) cells per axis
-    counts = span[:, 0] * span[:, 1]
-    pid = np.repeat(np.arange(len(rel)), counts)
-    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    cx = c0[pid, 0] + local % span[pid, 0]
-    cy = c0[pid, 1] + local // span[pid, 0]
-    return cy * nx + cx, pid
+    def __init__(self, points: LabelPoints) -> None:
+        r = points.radius
+        self.origin = (points.xy - r[:, None]).min(axis=0) - 2 * CELL  # (2,) world xy of the raster's corner
+        extent = (points.xy + r[:, None]).max(axis=0) + 2 * CELL - self.origin
+        self.nx, self.ny = np.ceil(extent / CELL).astype(int).tolist()
+        rel = points.xy - self.origin
+        c0 = np.floor((rel - r[:, None]) / CELL).astype(np.int64)
+        span = np.floor((rel + r[:, None]) / CELL).astype(np.int64) - c0 + 1  # (P, 2) cells per axis
+        counts = span[:, 0] * span[:, 1]
+        pid = np.repeat(np.arange(len(rel)), counts)  # every cell under every disc's bounding square
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        cx = c0[pid, 0] + local % span[pid, 0]
+        cy = c0[pid, 1] + local // span[pid, 0]
+        gap2 = ((cx + 0.5) * CELL - rel[pid, 0]) ** 2 + ((cy + 0.5) * CELL - rel[pid, 1]) ** 2
+        hit = gap2 <= (r[pid] + CELL * np.sqrt(0.5)) ** 2
+        self.marked = np.zeros(self.nx * self.ny, dtype=bool)
+        self.marked[cy[hit] * self.nx + cx[hit]] = True
 
 
 def unit_rays(camera: PinholeCamera) -> np.ndarray:
@@ -258,65 +208,60 @@ def label_frames(
     weights = np.zeros((n, h, w), dtype=np.float32)
     if len(points) == 0 or n == 0:
         return labels, weights
-    grid = _DiscGrid(points, config.navigable_radius)
-    rays = unit_rays(camera)
-    drop = rays[..., 1].astype(np.float32)  # (H, W) metres below the camera per metre of range
-    # Floor-plane direction of every column at heading 0; a frame's heading rotates it.
-    base = camera_to_world(rays[0], (0.0, 0.0, 0.0), 0.0)[:, :2]  # (W, 2)
+    raster = _Raster(points)
+    # lift is linear in range and camera_to_world is a rigid motion, so a pixel's
+    # world point is the camera position plus its range times its unit ray. The
+    # floor-plane part of a ray depends only on the column and the heading (base
+    # rotated by theta), the height part only on the pixel (drop).
+    unit = unit_rays(camera)  # (H, W, 3)
+    base = camera_to_world(unit[0], (0.0, 0.0, 0.0), 0.0)[:, :2]  # (W, 2) floor-plane direction at heading 0
+    drop = unit[..., 1].astype(np.float32)  # (H, W) metres below the camera per metre of range
     for start in range(0, n, FRAMES_PER_CHUNK):
         stop = min(n, start + FRAMES_PER_CHUNK)
-        _label_chunk(depth[start:stop], poses[start:stop], camera, base, drop, grid, config, labels[start:stop], weights[start:stop])
+        chunk = slice(start, stop)
+        _label_chunk(depth[chunk], poses[chunk], camera.mount_height, base, drop, raster, points, config, labels[chunk], weights[chunk])
     return labels, weights
 
 
-def _label_chunk(depth, poses, camera, base, drop, grid, config, labels_out, weights_out) -> None:
+def _label_chunk(depth, poses, mount_height, base, drop, raster, points, config, labels_out, weights_out) -> None:
     """Label frames ``depth`` (F, H, W) in place into ``labels_out`` / ``weights_out``.
 
-    ``lift`` is linear in depth and ``camera_to_world`` is a rigid motion, so a
-    pixel's world point is the camera position plus depth times its unit ray.
-    The horizontal part of a ray depends only on the column and the heading, the
-    vertical part only on the pixel: (F, W) directions and one (H, W) drop
-    describe every ray of the chunk.
+    Dense float32 passes over every pixel are cheap; per-element gathers are not.
+    So the world points and the raster test run over whole images, and only the
+    pixels on marked cells (a few percent) are gathered and compared with every
+    point of the walk, one point at a time.
     """
     d = depth.astype(np.float32, copy=False)
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]  # (F, 1)
-    dir_x = (c * base[None, :, 0] - s * base[None, :, 1]).astype(np.float32)[:, None, :]  # (F, 1, W)
-    dir_y = (s * base[None, :, 0] + c * base[None, :, 1]).astype(np.float32)[:, None, :]
-    cam_xy = (poses[:, :2] - grid.origin).astype(np.float32)  # (F, 2) camera position, grid-relative
-    with np.errstate(invalid="ignore"):  # inf depth times a zero ray component: NaN, dropped below
-        x = cam_xy[:, 0, None, None] + d * dir_x  # (F, H, W) grid-relative world x [m]
-        y = cam_xy[:, 1, None, None] + d * dir_y
-        z = camera.mount_height - d * drop[None]  # (F, H, W) height above the floor [m]
-        fx = x * np.float32(1.0 / FINE)
-        fy = y * np.float32(1.0 / FINE)
-        # NaN fails every comparison, so missing readings drop out here.
-        cand = (d > 0) & (z < config.body_height) & (fx >= 0) & (fy >= 0) & (fx < grid.fine_nx) & (fy < grid.fine_ny)
-    idx = np.flatnonzero(cand)
-    ix = fx.reshape(-1)[idx].astype(np.int32)
-    iy = fy.reshape(-1)[idx].astype(np.int32)
-    near = grid.fine[iy * grid.fine_nx + ix]
-    idx, ix, iy = idx[near], ix[near], iy[near]
+    ux = (c * base[:, 0] - s * base[:, 1]).astype(np.float32)[:, None, :]  # (F, 1, W) floor-plane ray direction
+    uy = (s * base[:, 0] + c * base[:, 1]).astype(np.float32)[:, None, :]
+    o = ((poses[:, :2] - raster.origin) / CELL).astype(np.float32)  # (F, 2) camera position in raster cells
+    with np.errstate(invalid="ignore"):  # NaN or inf depth: fails the tests below and is never gathered
+        gx = o[:, 0, None, None] + d * (ux / np.float32(CELL))  # (F, H, W) raster x of each pixel's point
+        gy = o[:, 1, None, None] + d * (uy / np.float32(CELL))
+        z = np.float32(mount_height) - d * drop  # (F, H, W) height above the floor [m]
+        inside = (d > 0) & (z < config.body_height) & (gx >= 0) & (gy >= 0) & (gx < raster.nx) & (gy < raster.ny)
+        cell = np.where(inside, gy.astype(np.int32) * raster.nx + gx.astype(np.int32), 0)
+    idx = np.flatnonzero(np.take(raster.marked, cell))
     if len(idx) == 0:
         return
-    cell = (iy // grid.ratio) * grid.nx + ix // grid.ratio
-    px = x.reshape(-1)[idx]  # (N,)
-    py = y.reshape(-1)[idx]
-    floor = np.abs(z.reshape(-1)[idx]) <= config.floor_tolerance  # (N,)
+    px = np.take(gx, idx) * np.float32(CELL)  # (N,) raster-relative world point [m]
+    py = np.take(gy, idx) * np.float32(CELL)
+    floor = np.abs(np.take(z, idx)) <= config.floor_tolerance
 
-    # Exact wherever a traversed pose lies within the navigable radius, else larger.
-    # np.take keeps (K, N) C-ordered; fancy indexing on axis 1 would not, and the reductions would crawl.
-    d2_pose = _min_d2(px, py, np.take(grid.nav_x, cell, axis=1), np.take(grid.nav_y, cell, axis=1))  # (N,)
-    hx, hy, hr2 = (np.take(t, cell, axis=1) for t in (grid.non_x, grid.non_y, grid.non_r2))  # (Kh, N)
-    d2 = (px - hx) ** 2 + (py - hy) ** 2
-    d2_non = np.where(d2 <= hr2, d2, np.inf).min(axis=0)  # (N,) nearest covering hazard point
+    rel = (points.xy - raster.origin).astype(np.float32)
+    r2 = (points.radius**2).astype(np.float32)
+    d2_pose = np.full(len(idx), np.inf, dtype=np.float32)  # nearest traversed pose
+    d2_non = np.full(len(idx), np.inf, dtype=np.float32)  # nearest non-navigable point that covers the pixel
+    for (qx, qy), q2, nav in zip(rel, r2, points.navigable):
+        dist2 = (px - qx) ** 2 + (py - qy) ** 2
+        if nav:
+            np.minimum(d2_pose, dist2, out=d2_pose)
+        else:
+            np.minimum(d2_non, np.where(dist2 <= q2, dist2, np.inf), out=d2_non)
     is_non = np.isfinite(d2_non)
     if config.nearest_decides:
-        contested = np.flatnonzero(is_non & floor)
-        if len(contested):
-            c = cell[contested]
-            wx, wy = np.take(grid.wide_x, c, axis=1), np.take(grid.wide_y, c, axis=1)
-            d2_near = _min_d2(px[contested], py[contested], wx, wy)  # nearest traversed pose
-            is_non[contested] = d2_non[contested] <= d2_near
+        is_non &= ~floor | (d2_non <= d2_pose)
     is_nav = floor & (d2_pose <= np.float32(config.navigable_radius**2)) & ~is_non
 
     labels = labels_out.reshape(-1)
@@ -326,16 +271,6 @@ def _label_chunk(depth, poses, camera, base, drop, grid, config, labels_out, wei
     weights[idx[is_non]] = 1.0 / np.sqrt(np.maximum(d2_non[is_non], dmin2))
     labels[idx[is_nav]] = NAVIGABLE
     weights[idx[is_nav]] = 1.0 / np.sqrt(np.maximum(d2_pose[is_nav], dmin2))
-
-
-def _min_d2(px: np.ndarray, py: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
-    """(N,) smallest squared distance from pixels (N,) to candidate centres (K, N)."""
-    dx = px - cx
-    dx *= dx
-    dy = py - cy
-    dy *= dy
-    dx += dy
-    return dx.min(axis=0)
 
 
 def label_walk(

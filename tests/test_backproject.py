@@ -243,3 +243,28 @@ def test_label_config_validates_and_round_trips():
         LabelConfig(navigable_radius=0.0, bump_radius=-1.0)
     with pytest.raises(ValueError, match="unknown LabelConfig fields: colour"):
         LabelConfig.from_dict({"colour": 1.0})
+
+
+@pytest.mark.parametrize("nearest_decides", [True, False])
+def test_a_damage_disc_does_not_spread_back_over_floor_the_body_crossed(nearest_decides):
+    config = LabelConfig(nearest_decides=nearest_decides)
+    # Safe at x = 2.0, hurt (lava, radius 0.6) at x = 2.25: floor at x = 1.9 is nearer the safe pose.
+    poses = np.array([(0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (2.25, 0.0, 0.0)])
+    points = walk_points(poses, np.array([0.0, 0.0, 20.0]), np.zeros(3, bool), config)
+    depth = render((0.0, 0.0, 0.0), wall_x=100.0)[0][None]
+    world = render((0.0, 0.0, 0.0), wall_x=100.0)[1]
+    labels, _ = label_frames(depth, np.zeros((1, 3)), CAM, points, config)
+    x, y = world[..., 0], world[..., 1]
+    behind = (depth[0] > 0) & (np.abs(x - 1.9) < 0.04) & (np.abs(y) < 0.1)  # inside both discs, nearer the safe pose
+    ahead = (depth[0] > 0) & (np.abs(x - 2.5) < 0.04) & (np.abs(y) < 0.1)
+    assert behind.any() and ahead.any()
+    assert np.all(labels[0][ahead] == NON_NAVIGABLE)
+    assert np.all(labels[0][behind] == (NAVIGABLE if nearest_decides else NON_NAVIGABLE))
+
+
+def test_a_stuck_agent_jittering_in_place_adds_few_points():
+    config = LabelConfig()
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([5.0 + rng.uniform(-0.01, 0.01, 60), rng.uniform(-0.01, 0.01, 60), np.zeros(60)])
+    points = walk_points(poses, np.zeros(60), np.ones(60, bool), config)
+    assert points.num_navigable <= 4 and points.num_non_navigable <= 4
