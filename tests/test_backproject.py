@@ -255,8 +255,8 @@ def test_a_damage_disc_does_not_spread_back_over_floor_the_body_crossed(nearest_
     world = render((0.0, 0.0, 0.0), wall_x=100.0)[1]
     labels, _ = label_frames(depth, np.zeros((1, 3)), CAM, points, config)
     x, y = world[..., 0], world[..., 1]
-    behind = (depth[0] > 0) & (np.abs(x - 1.9) < 0.04) & (np.abs(y) < 0.1)  # inside both discs, nearer the safe pose
-    ahead = (depth[0] > 0) & (np.abs(x - 2.5) < 0.04) & (np.abs(y) < 0.1)
+    behind = (depth[0] > 0) & (np.abs(x - 1.9) < 0.05) & (np.abs(y) < 0.1)  # inside both discs, nearer the safe pose
+    ahead = (depth[0] > 0) & (np.abs(x - 2.55) < 0.15) & (np.abs(y) < 0.1)
     assert behind.any() and ahead.any()
     assert np.all(labels[0][ahead] == NON_NAVIGABLE)
     assert np.all(labels[0][behind] == (NAVIGABLE if nearest_decides else NON_NAVIGABLE))
