@@ -24,7 +24,7 @@ from l2m.sim.types import ACTIONS, LEFT, Feedback, Observation
 
 from .frontier import FrontierConfig, FrontierExplorer
 from .locomotion import LocomotionConfig, PathFollower
-from .mapping import GlobalMap, MapConfig
+from .mapping import GlobalMap, MapConfig, centre_rows
 from .planning import PlannerConfig, plan_path
 
 Affordance = Callable[[np.ndarray], np.ndarray]  # (H, W, 4) rgbd float32 -> (H, W) P(non-navigable)
@@ -43,6 +43,7 @@ class AgentConfig:
     replan_every: int = 10  # steps between A* re-plans (the paper's baselines; 1 for nav-replan1)
     goal_tolerance: float = 0.3  # navigation: the agent holds still once its estimate is this close to the goal [m]
     recoveries_per_goal: int = 2  # exploration: stuck recoveries on one goal before it is blacklisted
+    check_ahead: float = 1.5  # re-plan at once when an obstacle appears this close along the path [m]
 
     def __post_init__(self) -> None:
         if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.goal_tolerance <= 0:
@@ -95,7 +96,7 @@ class MappingAgent:
         if self.map is None:
             raise RuntimeError(f"{self.name}: act() before reset()")
         self._observe(obs)
-        action = self._decide(obs.odometry, feedback)
+        action = self._decide(obs, feedback)
         self.steps += 1
         return action
 
@@ -111,7 +112,7 @@ class MappingAgent:
             self.affordance_map = p
         self.map.integrate(obs.depth, obs.odometry, self.camera, p)
 
-    def _decide(self, pose: tuple[float, float, float], feedback: Feedback | None) -> int:
+    def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
         raise NotImplementedError
 
 
@@ -124,7 +125,7 @@ class RandomAgent(MappingAgent):
         super().reset(camera, start_odometry, goal)
         self._rng = np.random.default_rng(self.seed)
 
-    def _decide(self, pose, feedback) -> int:
+    def _decide(self, obs, feedback) -> int:
         return int(self._rng.integers(len(ACTIONS)))
 
 
@@ -138,6 +139,32 @@ class PlanningAgent(MappingAgent):
     def _set_plan(self, cells: np.ndarray | None) -> None:
         self.path = None if cells is None else self.map.grid.to_world(cells)
         self.follower.set_path(self.path)
+
+    def _path_blocked(self) -> bool:
+        """Whether a scanline obstacle (a monster walking in, a wall seen late) now lies on, or a cell
+        beside, the next ``check_ahead`` metres of the path.
+
+        The path's first ``inflation_radius`` is skipped: it may leave a wall the
+        agent stands next to, which the planner allowed on purpose.
+        """
+        ahead = self.follower.ahead(self.config.check_ahead)[1:]
+        ahead = ahead[np.hypot(*(ahead - self.follower.ahead(0.0)[:1]).T) > self.config.planner.inflation_radius]
+        if len(ahead) == 0:
+            return False
+        grid = self.map.grid
+        offsets = np.argwhere(np.ones((3, 3), bool)) - 1
+        cells = (grid.to_cell(ahead)[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+        cells = np.clip(cells, 0, np.asarray(grid.shape) - 1)
+        r, c = cells[:, 0], cells[:, 1]
+        return bool((self.map.known[r, c] & (self.map.occupancy[r, c] >= self.config.map.obstacle_threshold)).any())
+
+    def _clearance(self, obs: Observation) -> float:
+        """How far [m] the centre scanline reads free within +-10 degrees of straight ahead."""
+        rows = centre_rows(self.camera)
+        cols = np.abs(self.camera.column_tangents()) <= math.tan(math.radians(10.0))
+        scan = obs.depth[rows][:, cols]
+        scan = scan[np.isfinite(scan) & (scan > 0)]
+        return float(scan.min()) if scan.size else 0.0
 
     def _follow(self, pose) -> int:
         """The follower's action, or a turn in place (which looks around) when it has nothing to follow."""
@@ -159,8 +186,9 @@ class FrontierAgent(PlanningAgent):
         self._goal_cell: tuple[int, int] | None = None
         self._recoveries_at_goal = 0
 
-    def _decide(self, pose, feedback) -> int:
-        self.follower.feel(feedback)
+    def _decide(self, obs, feedback) -> int:
+        pose = obs.odometry
+        self.follower.feel(feedback, self._clearance(obs))
         if self.follower.recovering:
             return self._follow(pose)
         if self.follower.recoveries - self._recoveries_at_goal >= self.config.recoveries_per_goal:
@@ -171,6 +199,7 @@ class FrontierAgent(PlanningAgent):
             self.steps % self.config.replan_every == 0
             or (self.path is not None and self.follower.done(pose))
             or self.explorer.goal != self._goal_cell
+            or self._path_blocked()
         ):
             self._replan(pose)
         return self._follow(pose)
@@ -198,9 +227,11 @@ class NavAgent(PlanningAgent):
         fwd, left = goal
         self.goal = (x0 + fwd * math.cos(th) - left * math.sin(th), y0 + fwd * math.sin(th) + left * math.cos(th))
         self._recoveries_seen = 0
+        self._planned = False  # the current path came from A* (not the straight-line fallback)
 
-    def _decide(self, pose, feedback) -> int:
-        self.follower.feel(feedback)
+    def _decide(self, obs, feedback) -> int:
+        pose = obs.odometry
+        self.follower.feel(feedback, self._clearance(obs))
         if math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1]) <= self.config.goal_tolerance:
             self.follower.record(LEFT)  # arrived: turning in place holds the position
             return LEFT
@@ -210,6 +241,7 @@ class NavAgent(PlanningAgent):
             self.steps % self.config.replan_every == 0
             or self.follower.done(pose)
             or self.follower.recoveries != self._recoveries_seen
+            or (self._planned and self._path_blocked())
         ):
             self._recoveries_seen = self.follower.recoveries
             self._replan(pose)
@@ -220,6 +252,7 @@ class NavAgent(PlanningAgent):
         start = tuple(int(v) for v in grid.to_cell(np.asarray(pose[:2])))
         goal = tuple(int(v) for v in grid.to_cell(np.asarray(self.goal)))
         plan = plan_path(self.cost_map, start, goal, grid.cell_size, self.config.planner)
+        self._planned = plan is not None
         if plan is None:
             self.path = np.array([pose[:2], self.goal], dtype=np.float64)
             self.follower.set_path(self.path)

@@ -1,7 +1,8 @@
 """Frontier exploration (Yamauchi 1997): go to the nearest boundary between known-free and unknown space.
 
 Frontier cells are observed free cells with an unobserved 8-neighbour that the
-inflated cost map lets the agent stand on. They are grouped into clusters with
+inflated cost map lets the agent stand on cheaply (not on an obstacle's margin,
+not on a predicted hazard). They are grouped into clusters with
 OpenCV's connected components; each cluster offers one goal, its cell nearest
 the cluster's centroid. The explorer keeps its goal until it arrives, the
 frontier there has been observed away, A* finds no path to it, or the agent
@@ -28,10 +29,11 @@ class FrontierConfig:
     arrival_radius: float = 0.5  # the goal is reached within this distance [m]
     blacklist_radius: float = 1.0  # goals this close [m] to a rejected one are not selected again
     max_candidates: int = 6  # goals tried with A* per selection, nearest first
+    max_goal_cost: float = 10.0  # goals only on cells the inflated cost map prices below this (not on hazards)
 
     def __post_init__(self) -> None:
-        if self.min_cluster_cells < 1 or self.max_candidates < 1:
-            raise ValueError("min_cluster_cells and max_candidates must be >= 1")
+        if self.min_cluster_cells < 1 or self.max_candidates < 1 or self.max_goal_cost <= 1:
+            raise ValueError("min_cluster_cells and max_candidates must be >= 1, max_goal_cost > 1")
         if self.arrival_radius <= 0 or self.blacklist_radius < 0:
             raise ValueError("arrival_radius must be > 0 and blacklist_radius >= 0")
 
@@ -106,7 +108,8 @@ class FrontierExplorer:
         grid = grid_map.grid
         cost = grid_map.cost_map()
         inflated = inflate(cost, grid.cell_size, self.planner)
-        frontiers = find_frontiers(grid_map.free(), grid_map.known, np.isfinite(inflated), self.config.min_cluster_cells)
+        cheap = inflated < self.config.max_goal_cost
+        frontiers = find_frontiers(grid_map.free(), grid_map.known, cheap, self.config.min_cluster_cells)
         start = tuple(int(v) for v in grid.to_cell(np.asarray(position)))
         here = np.asarray(position, dtype=np.float64)
         if self.goal is not None:

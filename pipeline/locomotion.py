@@ -5,7 +5,8 @@ heading error exceeds ``turn_tolerance_deg``, and moves forward otherwise. The
 tolerance is kept above half a turn step so the agent never swings back and
 forth across its target heading. After ``stuck_bumps`` bumped forwards in a row
 it runs a recovery manoeuvre: a random turn of 45–90 degrees and a few forwards.
-The follower counts its recoveries so the caller can give up on a goal.
+The follower counts its recoveries so the caller can give up on a goal. Damage
+taken while turning in place makes it step forward first, if the way is clear.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ class LocomotionConfig:
     stuck_bumps: int = 3  # bumped forwards in a row that start a recovery
     recovery_turns: tuple[int, int] = (3, 6)  # a recovery turns a random number of steps in this range, inclusive
     recovery_forwards: int = 3  # forwards after the recovery turn
+    flee_steps: int = 2  # forwards after taking damage while standing still (turning), when the way is clear
+    flee_clearance: float = 1.0  # the way ahead is clear when the scanline reads at least this far [m]
 
     def __post_init__(self) -> None:
         lo, hi = self.recovery_turns
@@ -62,6 +65,14 @@ class PathFollower:
         self.path = None if path_xy is None or len(path_xy) == 0 else np.asarray(path_xy, dtype=np.float64)
         self._progress = 0
 
+    def ahead(self, distance: float) -> np.ndarray:
+        """(K, 2) the path points from the current progress on, up to ``distance`` [m] along the path."""
+        if self.path is None:
+            return np.zeros((0, 2))
+        rest = self.path[self._progress :]
+        along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(rest, axis=0).T))])
+        return rest[along <= distance]
+
     @property
     def recovering(self) -> bool:
         return bool(self._recovery)
@@ -72,13 +83,25 @@ class PathFollower:
             return True
         return math.hypot(self.path[-1, 0] - pose[0], self.path[-1, 1] - pose[1]) <= self.config.arrive_radius
 
-    def feel(self, feedback: Feedback | None) -> None:
-        """Take the feedback of the last action (once per step, before :meth:`act`); may start a recovery."""
+    def feel(self, feedback: Feedback | None, clearance: float = 0.0) -> None:
+        """Take the feedback of the last action (once per step, before :meth:`act`).
+
+        ``clearance`` [m] is how far the way straight ahead is free (the agent reads
+        it off the centre scanline). Repeated bumps start a recovery; damage taken
+        while turning in place (a monster at the agent's side or back, lava under
+        it) starts a short flight forward if the way is clear: standing still is
+        the one response sure to keep hurting.
+        """
         if feedback is not None and self._last_action == FORWARD:
             self._bumps = self._bumps + 1 if feedback.bump else 0
+        hurt_standing = feedback is not None and feedback.damage > 0 and self._last_action in (LEFT, RIGHT)
         self._last_action = None
-        if not self._recovery and self._bumps >= self.config.stuck_bumps:
+        if self._recovery:
+            return
+        if self._bumps >= self.config.stuck_bumps:
             self._start_recovery()
+        elif hurt_standing and clearance >= self.config.flee_clearance:
+            self._recovery.extend([FORWARD] * self.config.flee_steps)
 
     def act(self, pose: tuple[float, float, float]) -> int | None:
         """The next action from ``pose`` (the estimated one); ``None`` when the path is done (or absent)."""

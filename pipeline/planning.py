@@ -147,12 +147,17 @@ def plan_path(
             weights[win] = saved
 
 
-def _line_max(weights: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """For segments from cell ``a`` (2,) to each cell of ``b`` (K, 2): the largest weight on each line."""
-    length = np.abs(b - a).max(axis=1).max(initial=1)
-    t = np.linspace(0.0, 1.0, 2 * int(length) + 2)  # samples at most half a cell apart
+def _line_cost(weights: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Segments from cell ``a`` (2,) to each cell of ``b`` (K, 2): (largest weight on each, cost of each).
+
+    The cost is the mean weight along the segment times its Chebyshev length,
+    the metric of the grid A* (a diagonal step costs one cell's weight).
+    """
+    span = np.abs(b - a).max(axis=1)  # (K,) Chebyshev length [cells]
+    t = np.linspace(0.0, 1.0, 2 * int(span.max(initial=1)) + 2)  # samples at most half a cell apart
     pts = np.rint(a[None, None, :] + t[None, :, None] * (b - a)[:, None, :]).astype(np.int64)  # (K, S, 2)
-    return weights[pts[..., 0], pts[..., 1]].max(axis=1)
+    w = weights[pts[..., 0], pts[..., 1]].astype(np.float64)  # (K, S)
+    return w.max(axis=1), w.mean(axis=1) * span
 
 
 def smooth_path(cells: np.ndarray, weights: np.ndarray, max_shortcut: int) -> np.ndarray:
@@ -161,22 +166,24 @@ def smooth_path(cells: np.ndarray, weights: np.ndarray, max_shortcut: int) -> np
     The grid A* charges a diagonal move like a straight one, so among its many
     equal-cost paths it may return one that zigzags or strays from the straight
     line. From each anchor, this jumps to the farthest later path cell (at most
-    ``max_shortcut`` ahead) whose straight segment enters no cell dearer than the
-    dearest the original path crossed in between: it never cuts through an
-    obstacle or into more hazard than the path accepted. Loops over the kept
-    anchors only; each step is vectorised over the candidates.
+    ``max_shortcut`` ahead) whose straight segment costs no more than the path
+    between them and enters no cell dearer than the dearest the path crossed
+    there: it never cuts through an obstacle or trades length for hazard. Loops
+    over the kept anchors only; each step is vectorised over the candidates.
     """
     n = len(cells)
     if n <= 2:
         return cells.astype(np.float64)
     entered = weights[cells[:, 0], cells[:, 1]].astype(np.float64)
-    entered[0] = 1.0  # the start cell is never entered
+    entered[0] = 0.0  # the start cell is never entered
+    spent = np.cumsum(entered)  # spent[j] - spent[i]: the path's cost from cell i to cell j
     keep = [0]
     i = 0
     while i < n - 1:
         j = np.arange(i + 1, min(i + max_shortcut, n - 1) + 1)
-        allowed = np.maximum.accumulate(entered[i + 1 : j[-1] + 1])
-        ok = _line_max(weights, cells[i], cells[j]) <= allowed + 1e-6
+        dearest = np.maximum.accumulate(entered[i + 1 : j[-1] + 1])
+        line_max, line_cost = _line_cost(weights, cells[i], cells[j])
+        ok = (line_max <= dearest + 1e-6) & (line_cost <= spent[j] - spent[i] + 1e-3 * (j - i))
         i = int(j[ok][-1]) if ok.any() else i + 1
         keep.append(i)
     anchors = cells[keep].astype(np.float64)

@@ -96,3 +96,17 @@ def test_follower_turns_then_moves_and_recovers_after_repeated_bumps():
     assert not follower.recovering
     # At the end of the path there is nothing to do.
     assert follower.act((0.0, 4.9, np.pi / 2)) is None
+
+
+def test_damage_while_turning_makes_the_follower_step_away_if_the_way_is_clear():
+    follower = PathFollower(LocomotionConfig(flee_steps=2, flee_clearance=1.0), seed=0)
+    follower.set_path(np.array([[0.0, 0.0], [0.0, 5.0]]))
+    follower.feel(None)
+    assert follower.act((0.0, 0.0, 0.0)) == LEFT
+    follower.feel(Feedback(4.0, False, 96.0), clearance=3.0)  # hurt while turning, open ahead
+    assert [follower.act((0.0, 0.0, 0.26)) for _ in range(2)] == [FORWARD, FORWARD]
+    assert follower.recoveries == 0  # a flight is not a stuck recovery
+    follower.feel(Feedback(0.0, False, 96.0))
+    assert follower.act((0.0, 0.5, 0.26)) == LEFT  # back to turning toward the path
+    follower.feel(Feedback(4.0, False, 92.0), clearance=0.5)  # hurt, but a wall right ahead
+    assert follower.act((0.0, 0.5, 0.52)) == LEFT

@@ -93,6 +93,16 @@ def test_smoothing_straightens_zigzags_without_cutting_obstacles():
     assert np.isfinite(inflated[np.rint(w[:, 0]).astype(int), np.rint(w[:, 1]).astype(int)]).all()
 
 
+def test_smoothing_never_trades_length_for_hazard():
+    cost = np.ones((40, 40), dtype=np.float32)
+    cost[14:26, 14:26] = 41.0  # a hazard patch between start and goal
+    cost[18:23, 5:8] = 41.0  # and the start stands on hazard, so the path enters a dear cell at once
+    plan = plan_path(cost, (20, 6), (20, 34), CELL, NO_INFLATION)
+    inside = lambda w: (w[:, 0] > 13.5) & (w[:, 0] < 25.5) & (w[:, 1] > 13.5) & (w[:, 1] < 25.5)  # noqa: E731
+    assert not inside(plan.cells.astype(float)).any()  # A* went around
+    assert not inside(np.rint(plan.waypoints)).any()  # and the smoothed path too
+
+
 def test_frontier_cells_lie_between_known_free_and_unknown():
     known = np.zeros((40, 40), dtype=bool)
     known[10:30, 10:30] = True
@@ -128,6 +138,18 @@ def test_explorer_picks_the_nearest_reachable_frontier_and_replaces_an_unreachab
     plan = explorer.plan(gmap, (3.5, 1.0))
     assert plan is not None and explorer.goal[1] > 50
     assert explorer.rejected  # the unreachable goal was blacklisted
+
+
+def test_explorer_never_picks_a_goal_on_a_predicted_hazard():
+    gmap = GlobalMap(MapConfig(size_cells=64, hazard_margin=0.0), (4.0, 4.0))
+    gmap.known[:, :] = True
+    gmap.known[28:36, 2:6] = False  # near pocket, its whole rim on a hazard
+    gmap.hazard_known[26:38, 0:8] = True
+    gmap.hazard[26:38, 0:8] = 1.0
+    gmap.known[28:36, 58:62] = False  # far pocket on safe floor
+    explorer = FrontierExplorer(FrontierConfig(min_goal_distance=0.5), PlannerConfig())
+    assert explorer.plan(gmap, (1.5, 4.0)) is not None
+    assert explorer.goal[1] > 50
 
 
 @pytest.mark.parametrize("bad", [dict(inflation_radius=0.5, clearance_radius=0.2), dict(escape_cost=0.5)])
