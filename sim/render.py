@@ -124,7 +124,8 @@ class Renderer:
         p = np.array([px, py], np.float32)
 
         # 1. nearest wall and ledge per column
-        z_wall, wall_colour, z_ledge = self._nearest_segments(p, fwd, right)
+        with np.errstate(divide="ignore", invalid="ignore"):  # see _nearest_segments
+            z_wall, wall_colour, z_ledge = self._nearest_segments(p, fwd, right)
         np.minimum(z_wall, self.max_depth * 4, out=z_wall)
 
         # 2. walls against the floor/ceiling plane of each row
@@ -180,24 +181,22 @@ class Renderer:
         n_walls = int(np.searchsorted(k, self._n_walls))
         fa, la, fb, lb = ends[k].T
         # Clip to the near plane: move an end that lies behind it along the segment.
-        ta = np.divide(NEAR - fa, fb - fa, out=np.zeros_like(fa), where=fa < NEAR)
-        tb = np.divide(NEAR - fb, fa - fb, out=np.zeros_like(fb), where=fb < NEAR)
+        ta = np.where(fa < NEAR, (NEAR - fa) / (fb - fa), 0.0)
+        tb = np.where(fb < NEAR, (NEAR - fb) / (fa - fb), 0.0)
         fa, la, fb, lb = fa + ta * (fb - fa), la + ta * (lb - la), fb + tb * (fa - fb), lb + tb * (la - lb)
         cam = self.camera
         ua, ub = cam.cx + cam.fx * la / fa, cam.cx + cam.fx * lb / fb
         ia, ib = 1.0 / fa, 1.0 / fb
         span = ub - ua
-        slope = np.divide(ib - ia, span, out=np.zeros_like(span), where=np.abs(span) > 1e-6)
+        slope = np.where(np.abs(span) > 1e-6, (ib - ia) / span, 0.0)  # edge-on segments cover no column
         lo, hi = np.minimum(ua, ub), np.maximum(ua, ub)
         u = self._u[:, None]
         inv = (ia - slope * ua)[None, :] + slope[None, :] * u  # (W, K) inverse depth
         inv = np.where((u >= lo[None, :]) & (u < hi[None, :]), inv, 0.0)  # 0 where the column misses the segment
         cols = np.arange(w)
         best = np.argmax(inv[:, :n_walls], axis=1) if n_walls else np.zeros(w, np.int64)
-        inv_wall = inv[cols, best] if n_walls else np.zeros(w, np.float32)
-        inv_ledge = inv[:, n_walls:].max(axis=1) if n_walls < len(k) else np.zeros(w, np.float32)
-        z_wall = np.divide(1.0, inv_wall, out=np.full(w, np.inf, np.float32), where=inv_wall > 0)
-        z_ledge = np.divide(1.0, inv_ledge, out=np.full(w, np.inf, np.float32), where=inv_ledge > 0)
+        z_wall = 1.0 / (inv[cols, best] if n_walls else np.zeros(w, np.float32))  # inf where no wall
+        z_ledge = 1.0 / (inv[:, n_walls:].max(axis=1) if n_walls < len(k) else np.zeros(w, np.float32))
         return z_wall, self._seg_colour[k[best]] if n_walls else np.full(w, CEILING, np.uint8), z_ledge
 
     def _visible_objects(self, p, fwd, right, monsters, z_wall):
