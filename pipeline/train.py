@@ -1,0 +1,359 @@
+"""The ``train`` stage: Parquet shards -> navigability checkpoint, resumable bit for bit.
+
+Reads top to bottom: config -> data (split by map) -> model -> optimizer and
+schedule -> loop -> validation -> checkpoint. After every epoch:
+
+- ``OUT/last.pt``: model, optimizer, scheduler, epoch, RNG states, data order,
+  config, architecture, input size, normalisation statistics, epoch history;
+- ``OUT/best.pt``: the weights with the lowest validation loss so far;
+- ``OUT/train.json``: one JSON line per epoch (rewritten atomically from the
+  history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
+
+Determinism: the weights come from ``torch.manual_seed(seed)``; the order of
+frames from ``ShardDataset(seed)`` shuffled per epoch; the flips from one
+generator whose state is checkpointed. ``resume`` restores the epoch and all
+RNG states, so a run killed at any moment and resumed ends with the same
+weights as one that never stopped (same machine, same thread count).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader
+
+from l2m.datasets.files import atomic_path
+from l2m.datasets.shards import open_dataset, split_maps
+from l2m.datasets.torch_data import ShardDataset
+from l2m.models import (
+    ARCHS,
+    CHECKPOINT_FORMAT,
+    DEFAULT_ARCH,
+    IN_CHANNELS,
+    ModelError,
+    RGBDNet,
+    SegmentationCounts,
+    DTYPES,
+    autocast,
+    build_model,
+    count_parameters,
+    masked_bce_terms,
+    model_from_checkpoint,
+    read_checkpoint,
+    resolve_dtype,
+)
+
+from .progress import stage_progress
+
+LAST, BEST, LOG = "last.pt", "best.pt", "train.json"
+# Options that shape the result: a resumed run must use the same ones.
+RUN_DEFINING = ("arch", "epochs", "batch_size", "lr", "weight_decay", "warmup_fraction", "seed", "workers", "val_fraction", "hflip")
+
+
+class TrainError(Exception):
+    """A training run that cannot start or continue; the message is one line."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Options of the train stage (the command line mirrors them)."""
+
+    arch: str = DEFAULT_ARCH  # network, one of l2m.models.ARCHS
+    epochs: int = 10  # passes over the training maps
+    batch_size: int = 32  # frames per optimiser step
+    lr: float = 2e-3  # peak AdamW learning rate
+    weight_decay: float = 1e-4  # AdamW decoupled weight decay
+    warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
+    seed: int = 0  # weights, data order and flips all derive from it
+    workers: int = 1  # DataLoader processes decoding shards (0 = decode in this process)
+    val_fraction: float = 0.2  # share of maps (never frames) held out for validation
+    hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
+    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
+    resume: bool = False  # continue OUT/last.pt instead of refusing to overwrite it
+
+    def validate(self) -> None:
+        problems = []
+        if self.arch not in ARCHS:
+            problems.append(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if self.epochs < 1:
+            problems.append(f"epochs must be >= 1, got {self.epochs}")
+        if self.batch_size < 1:
+            problems.append(f"batch_size must be >= 1, got {self.batch_size}")
+        if not self.lr > 0:
+            problems.append(f"lr must be positive, got {self.lr}")
+        if self.workers < 0:
+            problems.append(f"workers must be >= 0, got {self.workers}")
+        if not 0 < self.val_fraction < 1:
+            problems.append(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not 0 <= self.warmup_fraction < 1:
+            problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
+        if self.dtype not in DTYPES:
+            problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if problems:
+            raise TrainError("; ".join(problems))
+
+
+def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
+    """Stack single frames into batches here, so the batches do not depend on the worker count."""
+    chunk: list[dict[str, torch.Tensor]] = []
+    for frame in frames:
+        chunk.append(frame)
+        if len(chunk) == batch_size:
+            yield {k: torch.stack([f[k] for f in chunk]) for k in chunk[0]}
+            chunk = []
+    if chunk:
+        yield {k: torch.stack([f[k] for f in chunk]) for k in chunk[0]}
+
+
+def frame_loader(dataset: ShardDataset, workers: int) -> DataLoader:
+    """Frames one by one from ``workers`` decoding processes (re-created per epoch, so ``set_epoch`` reaches them)."""
+    return DataLoader(dataset, batch_size=None, num_workers=workers, prefetch_factor=64 if workers else None)
+
+
+def input_statistics(dataset: ShardDataset, workers: int) -> tuple[int, torch.Tensor, torch.Tensor]:
+    """One pass over the training frames: their number and per-channel mean and std of the input."""
+    count, total, total_sq = 0, torch.zeros(IN_CHANNELS, dtype=torch.float64), torch.zeros(IN_CHANNELS, dtype=torch.float64)
+    pixels = 0
+    for batch in batched(frame_loader(dataset, workers), 256):
+        x = batch["rgbd"].double()  # (B, 4, H, W)
+        count += x.shape[0]
+        pixels += x.shape[0] * x.shape[2] * x.shape[3]
+        total += x.sum(dim=(0, 2, 3))
+        total_sq += (x * x).sum(dim=(0, 2, 3))
+    if count == 0:
+        return 0, total.float(), torch.ones(IN_CHANNELS)
+    mean = total / pixels
+    std = (total_sq / pixels - mean * mean).clamp_min(0).sqrt().clamp_min(1e-3)
+    return count, mean.float(), std.float()
+
+
+def lr_factor(step: int, total_steps: int, warmup_fraction: float) -> float:
+    """Linear warm-up over the first ``warmup_fraction`` of steps, then cosine decay to 1% of the peak."""
+    warmup = max(1, round(warmup_fraction * total_steps))
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+    return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def flip_batch(batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Mirror each frame left-right with probability 1/2 (image, labels, weights and ground truth together)."""
+    n = batch["rgbd"].shape[0]
+    flip = torch.rand(n, generator=generator) < 0.5  # (N,)
+    out = {}
+    for key, value in batch.items():
+        mask = flip.view((n,) + (1,) * (value.dim() - 1))
+        out[key] = torch.where(mask, value.flip(-1), value)
+    return out
+
+
+def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str) -> dict[str, Any]:
+    """Loss, masked accuracy and IoU on labels, IoU / precision / recall against ground truth."""
+    counts = SegmentationCounts()
+    model.eval()
+    with torch.inference_mode(), autocast(dtype):
+        for batch in batched(frame_loader(dataset, config.workers), config.batch_size):
+            logits = model(batch["rgbd"].contiguous(memory_format=torch.channels_last))
+            counts.update(logits, batch["label"], batch["weight"], batch["gt"])
+    model.train()
+    return counts.summary()
+
+
+def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input_size: list[int], maps: dict[str, list[int]]) -> None:
+    """Refuse, in one line, a checkpoint that this run cannot continue."""
+    if ckpt["arch"] != config.arch:
+        raise TrainError(f"{path} holds a {ckpt['arch']} model, this run asks for {config.arch}: pass --arch {ckpt['arch']} or choose another --out")
+    if list(ckpt["input_size"]) != input_size:
+        trained, asked = "x".join(map(str, ckpt["input_size"])), "x".join(map(str, input_size))
+        raise TrainError(f"{path} was trained at {trained} px, this dataset is {asked} px: choose another --out")
+    if ckpt["maps"] != maps:
+        raise TrainError(f"{path} was trained on other maps ({ckpt['maps']}): resume it on the same dataset or choose another --out")
+    differ = [f"{k}={ckpt['config'][k]!r} (now {getattr(config, k)!r})" for k in RUN_DEFINING if ckpt["config"].get(k) != getattr(config, k)]
+    if differ:
+        raise TrainError(f"{path} was trained with {', '.join(differ)}: resume with the same options or choose another --out")
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def write_log(path: Path, history: list[dict[str, Any]]) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(json.dumps(record, sort_keys=True) + "\n" for record in history))
+
+
+def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, quiet: bool = False) -> dict[str, Any]:
+    """Train a navigability model on ``dataset_dir``'s shards; checkpoints and log under ``out_dir``.
+
+    Returns a small report: architecture, dtype, parameters, maps, frames,
+    epochs done, best epoch and validation metrics. Raises ``TrainError`` (or
+    ``DatasetError`` for a bad dataset) with a one-line message.
+    """
+    config.validate()
+    started = time.perf_counter()
+    out = Path(out_dir)
+    last_path, best_path, log_path = out / LAST, out / BEST, out / LOG
+
+    # Data: split by map, never by frame.
+    info = open_dataset(dataset_dir)
+    train_maps, val_maps = (sorted(int(m) for m in part) for part in split_maps(info.map_seeds, config.val_fraction))
+    if not train_maps or not val_maps:
+        raise TrainError(f"{dataset_dir}: {len(info.map_seeds)} map(s); validation holds out whole maps, so training needs at least 2")
+    maps = {"train": train_maps, "val": val_maps}
+    input_size = [int(info.width), int(info.height)]
+    train_set = ShardDataset(dataset_dir, maps=train_maps, shuffle=True, seed=config.seed)
+    val_set = ShardDataset(dataset_dir, maps=val_maps, shuffle=False, seed=config.seed)
+
+    ckpt = None
+    if last_path.exists():
+        if not config.resume:
+            raise TrainError(f"{last_path} exists: pass --resume to continue that run, or choose another --out")
+        try:
+            ckpt = read_checkpoint(last_path)
+        except ModelError as exc:
+            raise TrainError(str(exc)) from None
+        check_resumable(ckpt, last_path, config, input_size, maps)
+    dtype = resolve_dtype(config.dtype)
+
+    # Model: weights from the seed, or from the checkpoint.
+    torch.manual_seed(config.seed)
+    if ckpt is None:
+        train_frames, mean, std = input_statistics(ShardDataset(dataset_dir, maps=train_maps, shuffle=False, seed=config.seed), config.workers)
+        if train_frames == 0:
+            raise TrainError(f"{dataset_dir}: the training maps {train_maps} hold no frames")
+        model = build_model(config.arch, mean=mean, std=std)
+    else:
+        train_frames = int(ckpt["train_frames"])
+        model = model_from_checkpoint(ckpt).train()
+    model = model.to(memory_format=torch.channels_last)
+
+    # Optimiser and a per-step schedule over the whole run.
+    steps_per_epoch = math.ceil(train_frames / config.batch_size)
+    total_steps = steps_per_epoch * config.epochs
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(step, total_steps, config.warmup_fraction))
+    flips = torch.Generator().manual_seed(config.seed)
+    history: list[dict[str, Any]] = []
+    best_loss = math.inf
+    start_epoch = 0
+    if ckpt is not None:
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        flips.set_state(ckpt["rng"]["flips"])
+        history = list(ckpt["history"])
+        best_loss = float(ckpt["best_val_loss"])
+        start_epoch = int(ckpt["data_order"]["next_epoch"])
+        write_log(log_path, history)
+
+    core = {
+        "format": CHECKPOINT_FORMAT,
+        "arch": config.arch,
+        "input_size": input_size,
+        "normalisation": {"mean": model.input_mean.flatten().tolist(), "std": model.input_std.flatten().tolist()},
+        "config": {k: v for k, v in asdict(config).items() if k != "resume"},
+        "maps": maps,
+        "train_frames": train_frames,
+        "dtype": dtype,
+        "torch_version": str(torch.__version__),
+    }
+
+    with stage_progress(quiet=quiet) as progress:
+        task = progress.add_task("train", total=total_steps, completed=start_epoch * steps_per_epoch, rate="")
+        for epoch in range(start_epoch, config.epochs):
+            train_set.set_epoch(epoch)
+            progress.update(task, description=f"train {config.arch} epoch {epoch + 1}/{config.epochs}")
+            epoch_start, seen, loss_sum, weight_sum = time.perf_counter(), 0, 0.0, 0.0
+            for batch in batched(frame_loader(train_set, config.workers), config.batch_size):
+                if config.hflip:
+                    batch = flip_batch(batch, flips)
+                x = batch["rgbd"].contiguous(memory_format=torch.channels_last)  # (N, 4, H, W)
+                with autocast(dtype):
+                    logits = model(x)  # (N, 1, H, W)
+                batch_loss_sum, batch_weight_sum = masked_bce_terms(logits, batch["label"], batch["weight"])
+                loss = batch_loss_sum / batch_weight_sum.clamp_min(torch.finfo(torch.float32).tiny)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                scheduler.step()
+                seen += x.shape[0]
+                loss_sum += float(batch_loss_sum.detach())
+                weight_sum += float(batch_weight_sum)
+                rate = seen / max(time.perf_counter() - epoch_start, 1e-9)
+                progress.update(task, advance=1, rate=f"loss {loss.item():.4f}  {rate:.0f} samples/s")
+            train_seconds = time.perf_counter() - epoch_start
+            val = validate_model(model, val_set, config, dtype)
+            val_loss = math.inf if val["loss"] is None else val["loss"]
+            improved = val_loss < best_loss or not history  # the first epoch always gives a best.pt
+            best_loss = min(best_loss, val_loss)
+            history.append(
+                {
+                    "epoch": epoch + 1,
+                    "train_loss": loss_sum / weight_sum if weight_sum > 0 else None,
+                    **{f"val_{k}": v for k, v in val.items()},
+                    "best": improved,
+                    "lr": scheduler.get_last_lr()[0],
+                    "samples": seen,
+                    "samples_per_s": seen / max(train_seconds, 1e-9),
+                    "seconds": time.perf_counter() - epoch_start,
+                }
+            )
+            weights = {**core, "model": model.state_dict(), "epoch": epoch + 1, "metrics": history[-1]}
+            if improved:
+                save_checkpoint(best_path, weights)
+            save_checkpoint(
+                last_path,
+                {
+                    **weights,
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "rng": {"torch": torch.get_rng_state(), "flips": flips.get_state()},
+                    "data_order": {"seed": config.seed, "next_epoch": epoch + 1},
+                    "best_val_loss": best_loss,
+                    "history": history,
+                },
+            )
+            write_log(log_path, history)
+
+    best = min(history, key=lambda r: math.inf if r["val_loss"] is None else r["val_loss"]) if history else None
+    return {
+        "arch": config.arch,
+        "dtype": dtype,
+        "parameters": count_parameters(model),
+        "input_size": input_size,
+        "train_maps": train_maps,
+        "val_maps": val_maps,
+        "train_frames": train_frames,
+        "epochs": len(history),
+        "best_epoch": None if best is None else best["epoch"],
+        "best": best,
+        "last": history[-1] if history else None,
+        "checkpoint": str(best_path),
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 1) -> dict[str, Any]:
+    """Segmentation metrics of a checkpoint on a dataset's frames (e.g. one collected on test maps).
+
+    maps: which map seeds to use (default: every map of the dataset).
+    """
+    try:
+        model = model_from_checkpoint(read_checkpoint(model_path)).to(memory_format=torch.channels_last)
+    except ModelError as exc:
+        raise TrainError(str(exc)) from None
+    info = open_dataset(dataset_dir)
+    chosen = sorted(info.map_seeds) if maps is None else sorted(maps)
+    config = TrainConfig(arch=model.arch, batch_size=batch_size, workers=workers)
+    metrics = validate_model(model, ShardDataset(dataset_dir, maps=chosen, shuffle=False, seed=0), config, resolve_dtype("auto"))
+    return {"checkpoint": str(model_path), "dataset": str(dataset_dir), "maps": chosen, **metrics}
+
+

@@ -1,0 +1,87 @@
+"""Pictures of a trained model's predictions on held-out frames, beside the labels and the ground truth.
+
+One PNG per frame, panels left to right: RGB | depth | self-supervised labels
+(grey unknown, green navigable, red non-navigable) | predicted P(non-navigable)
+(dark = navigable, bright = not) | the prediction over the RGB | ground truth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from l2m.datasets.files import atomic_path
+from l2m.datasets.shards import open_dataset
+from l2m.datasets.torch_data import ShardDataset
+from l2m.models import ModelError, model_from_checkpoint, predict, read_checkpoint
+
+SCALE = 4  # each pixel drawn as SCALE x SCALE
+HEADER = 16  # caption strip above the panels [px]
+PANELS = ("rgb", "depth", "labels", "P(non-nav)", "overlay", "ground truth")
+LABEL_BGR = np.array([(128, 128, 128), (60, 180, 60), (40, 40, 220)], np.uint8)  # unknown, navigable, non-navigable
+GT_BGR = np.array([(40, 40, 220), (60, 180, 60)], np.uint8)  # not navigable, navigable
+
+
+class ViewError(Exception):
+    """The pictures cannot be drawn (bad checkpoint, no held-out frames); one-line message."""
+
+
+def prediction_panels(rgbd: np.ndarray, label: np.ndarray, gt: np.ndarray, prob: np.ndarray) -> np.ndarray:
+    """One BGR picture for a frame: rgbd (4, H, W), label and gt (H, W) uint8, prob (H, W) in [0, 1]."""
+    rgb = np.clip(rgbd[:3].transpose(1, 2, 0) * 255, 0, 255).astype(np.uint8)[..., ::-1]
+    depth = rgbd[3]
+    near_far = depth / max(float(depth.max()), 1e-6)
+    depth_bgr = cv2.applyColorMap((255 * (1 - near_far)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+    prob_bgr = cv2.applyColorMap((255 * prob).astype(np.uint8), cv2.COLORMAP_INFERNO)
+    overlay = (0.5 * rgb + 0.5 * np.where(prob[..., None] > 0.5, LABEL_BGR[2], LABEL_BGR[1])).astype(np.uint8)
+    panels = [rgb, depth_bgr, LABEL_BGR[np.minimum(label, 2)], prob_bgr, overlay, GT_BGR[np.minimum(gt, 1)]]
+    h, w = label.shape
+    row = np.concatenate([cv2.resize(np.ascontiguousarray(p), (w * SCALE, h * SCALE), interpolation=cv2.INTER_NEAREST) for p in panels], axis=1)
+    header = np.full((HEADER, row.shape[1], 3), 20, np.uint8)
+    for i, name in enumerate(PANELS):
+        cv2.putText(header, name, (i * w * SCALE + 3, HEADER - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (230, 230, 230), 1, cv2.LINE_AA)
+    return np.concatenate([header, row], axis=0)
+
+
+def render_predictions(model_path: str | Path, dataset_dir: str | Path, out_dir: str | Path, n: int = 8) -> list[Path]:
+    """Write ``n`` PNGs of predictions on frames of maps the model was not trained on; return their paths.
+
+    Frames are spread evenly over the held-out maps' frames (in dataset order).
+    """
+    if n < 1:
+        raise ViewError(f"n must be >= 1, got {n}")
+    try:
+        ckpt = read_checkpoint(model_path)
+    except ModelError as exc:
+        raise ViewError(str(exc)) from None
+    model = model_from_checkpoint(ckpt)
+    info = open_dataset(dataset_dir)
+    trained_on = set(ckpt.get("maps", {}).get("train", []))
+    held_out = sorted(m for m in info.map_seeds if m not in trained_on)
+    if not held_out:
+        raise ViewError(f"{dataset_dir}: every map was used to train {model_path}; view needs frames of other maps")
+    stride = max(1, info.num_rows * len(held_out) // max(1, len(info.map_seeds)) // n)
+    frames = []
+    for i, frame in enumerate(ShardDataset(dataset_dir, maps=held_out, shuffle=False, seed=0)):
+        if i % stride == 0:
+            frames.append(frame)
+            if len(frames) == n:
+                break
+    if not frames:
+        raise ViewError(f"{dataset_dir}: the held-out maps {held_out} hold no frames")
+    probs = predict(model, torch.stack([f["rgbd"] for f in frames])).numpy()  # (n, H, W)
+    out = Path(out_dir)
+    paths = []
+    for i, (frame, prob) in enumerate(zip(frames, probs)):
+        picture = prediction_panels(frame["rgbd"].numpy(), frame["label"].numpy(), frame["gt"].numpy(), prob)
+        ok, png = cv2.imencode(".png", picture)
+        if not ok:
+            raise ViewError(f"could not encode the picture of frame {i}")
+        path = out / f"prediction-{i:03d}.png"
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(png.tobytes())
+        paths.append(path)
+    return paths

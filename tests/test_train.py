@@ -1,0 +1,203 @@
+"""The train stage (l2m.pipeline.train): overfitting, checkpoints, kill-and-resume, refusals."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from l2m.datasets.manifest import ShardFile, sha256_file, write_manifest
+from l2m.datasets.shards import ShardWriter, shard_name
+from l2m.models import build_model, load_model, masked_bce, read_checkpoint
+from l2m.pipeline.train import TrainConfig, TrainError, train
+from l2m.sim.camera import PinholeCamera
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One intra-op thread: on a shared 2-core machine two OpenMP threads can wait on each other 100x longer than they compute."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def synthetic_frame(map_seed: int, index: int, width: int, height: int) -> dict[str, np.ndarray]:
+    """A frame with structure a network can learn: wall above, grey floor below, a red hazard patch on it.
+
+    Labels are partial (like the back-projected ones): some floor is navigable,
+    the hazard non-navigable, the rest unknown; gt is the true navigability.
+    """
+    rng = np.random.default_rng([map_seed, index])
+    horizon = height // 2 + int(rng.integers(-2, 3))
+    rgb = np.zeros((height, width, 3), np.uint8)
+    rgb[:horizon] = rng.integers(60, 200, 3)  # wall, one colour per frame
+    rgb[horizon:] = (120, 120, 120)  # floor
+    x0, y0 = int(rng.integers(0, width - 8)), int(rng.integers(horizon, height - 3))
+    hazard = np.zeros((height, width), bool)
+    hazard[y0 : y0 + 4, x0 : x0 + 8] = True
+    rgb[hazard] = (220, 40, 30)
+    rows = np.arange(height, dtype=np.float32)[:, None]
+    depth = np.where(rows < horizon, 6.0, 0.5 * height / np.maximum(rows - height / 2 + 1, 1)).astype(np.float32)
+    floor = np.zeros((height, width), bool)
+    floor[horizon:] = True
+    seen = rng.random((height, width)) < 0.7
+    label = np.zeros((height, width), np.uint8)
+    label[floor & ~hazard & seen] = 1
+    label[hazard & seen] = 2
+    weight = np.where(label > 0, rng.uniform(0.5, 2.0, (height, width)), 0).astype(np.float32)
+    return {"rgb": rgb, "depth_m": np.broadcast_to(depth, (height, width)), "label": label, "weight": weight, "gt_navigability": floor & ~hazard}
+
+
+def write_dataset(root: Path, maps=(0, 1, 2, 3, 4), frames_per_map: int = 8, width: int = 32, height: int = 24) -> Path:
+    """A dataset directory written with the shard writer: one shard (one walk) per map, manifest last."""
+    camera = PinholeCamera(width=width, height=height)
+    K = np.asarray(camera.K, dtype=np.float64).ravel()
+    label_config = {"synthetic": True}
+    files = []
+    for map_seed in maps:
+        frames = [synthetic_frame(map_seed, i, width, height) for i in range(frames_per_map)]
+        walk = f"m{map_seed:04d}-w0000"
+        name = shard_name(f"{walk}.mcap")
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        with ShardWriter(root / name, width=width, height=height, K=K, label_config=label_config) as writer:
+            writer.write_walk(
+                walk_id=walk,
+                map_seed=map_seed,
+                steps=np.arange(frames_per_map),
+                log_time_ns=np.arange(frames_per_map) * 100_000_000,
+                **{key: np.stack([f[key] for f in frames]) for key in frames[0]},
+                pose=np.zeros((frames_per_map, 3)),
+                source_log=f"{walk}.mcap",
+            )
+        path = root / name
+        files.append(ShardFile(path=name, rows=frames_per_map, bytes=path.stat().st_size, sha256=sha256_file(path), walks=(walk,), map_seeds=(map_seed,)))
+    write_manifest(root, files, width=width, height=height, K=K, label_config=label_config)
+    return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("shards") / "dataset")
+
+
+TINY = dict(epochs=2, batch_size=8, lr=3e-3, workers=0)
+
+
+def state_dicts_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_tiny_model_overfits_a_handful_of_frames() -> None:
+    frames = [synthetic_frame(0, i, 32, 24) for i in range(4)]
+
+    def tensor(key: str) -> torch.Tensor:
+        return torch.from_numpy(np.stack([f[key] for f in frames]))
+
+    rgbd = torch.cat([tensor("rgb").float().permute(0, 3, 1, 2) / 255, tensor("depth_m")[:, None]], 1)
+    label, weight = tensor("label"), tensor("weight")
+    torch.manual_seed(0)
+    model = build_model("unet-small")
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(60):
+        loss = masked_bce(model(rgbd), label, weight)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.1 * losses[0]
+
+
+def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_path: Path) -> None:
+    report = train(TrainConfig(**TINY), dataset, tmp_path / "run", quiet=True)
+    lines = [json.loads(line) for line in (tmp_path / "run" / "train.json").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [1, 2]
+    for record in lines:
+        for key in ("train_loss", "val_loss", "val_acc", "val_iou", "val_iou_gt", "samples_per_s", "seconds"):
+            assert isinstance(record[key], float), key
+    assert lines[-1]["samples"] == report["train_frames"]
+    assert set(report["val_maps"]).isdisjoint(report["train_maps"])
+    last = read_checkpoint(tmp_path / "run" / "last.pt")
+    assert last["epoch"] == 2 and last["arch"] == "unet-small" and last["input_size"] == [32, 24]
+    assert {"optimizer", "scheduler", "rng", "data_order", "normalisation", "config"} <= last.keys()
+    best = load_model(tmp_path / "run" / "best.pt")
+    assert best.arch == "unet-small"
+    # The normalisation statistics are the training set's, not the defaults.
+    assert float(best.input_std[0, 3]) != 1.0
+    with pytest.raises(TrainError, match="--resume"):
+        train(TrainConfig(**TINY), dataset, tmp_path / "run", quiet=True)
+
+
+def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(TrainConfig(**{**TINY, "epochs": 1}), dataset, out, quiet=True)
+    with pytest.raises(TrainError, match="holds a unet-small model, this run asks for unet-resnet18") as info:
+        train(TrainConfig(**{**TINY, "epochs": 1}, arch="unet-resnet18", resume=True), dataset, out, quiet=True)
+    assert "\n" not in str(info.value)
+    other_size = write_dataset(tmp_path / "wide", width=40, height=24)
+    with pytest.raises(TrainError, match="trained at 32x24 px, this dataset is 40x24 px"):
+        train(TrainConfig(**{**TINY, "epochs": 1}, resume=True), other_size, out, quiet=True)
+    with pytest.raises(TrainError, match="lr=0.003"):
+        train(TrainConfig(**{**TINY, "epochs": 1, "lr": 1e-3}, resume=True), dataset, out, quiet=True)
+
+
+def test_other_input_sizes_train(tmp_path: Path) -> None:
+    odd = write_dataset(tmp_path / "odd", frames_per_map=3, width=70, height=50)
+    report = train(TrainConfig(**{**TINY, "epochs": 1}), odd, tmp_path / "run", quiet=True)
+    assert report["input_size"] == [70, 50] and report["last"]["val_iou_gt"] is not None
+
+
+def run_cli(dataset: Path, out: Path, *extra: str) -> subprocess.Popen:
+    args = ["--dataset", str(dataset), "--out", str(out), "--epochs", "4", "--batch-size", "8", "--lr", "3e-3", "--workers", "1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", *args, *extra], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "dataset", frames_per_map=16)
+    whole = run_cli(data, tmp_path / "whole")
+    killed = run_cli(data, tmp_path / "killed")
+    log = tmp_path / "killed" / "train.json"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.read_text().strip()) and killed.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert killed.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    epochs_done = read_checkpoint(tmp_path / "killed" / "last.pt")["epoch"]
+    assert 1 <= epochs_done < 4
+    resumed = run_cli(data, tmp_path / "killed", "--resume")
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
+    assert whole.wait(timeout=300) == 0, whole.stderr.read().decode()
+    a, b = read_checkpoint(tmp_path / "whole" / "last.pt"), read_checkpoint(tmp_path / "killed" / "last.pt")
+    assert a["epoch"] == b["epoch"] == 4
+    assert state_dicts_equal(a["model"], b["model"])
+    assert [r["val_loss"] for r in a["history"]] == [r["val_loss"] for r in b["history"]]
+    lines = (tmp_path / "killed" / "train.json").read_text().splitlines()
+    assert [json.loads(line)["epoch"] for line in lines] == [1, 2, 3, 4]
+
+
+def test_render_predictions_writes_one_png_per_held_out_frame(dataset: Path, tmp_path: Path) -> None:
+    import cv2
+
+    from l2m.pipeline.view_predictions import PANELS, SCALE, ViewError, render_predictions
+
+    report = train(TrainConfig(**{**TINY, "epochs": 1}), dataset, tmp_path / "run", quiet=True)
+    paths = render_predictions(tmp_path / "run" / "best.pt", dataset, tmp_path / "view", n=3)
+    assert [p.name for p in paths] == ["prediction-000.png", "prediction-001.png", "prediction-002.png"]
+    picture = cv2.imread(str(paths[0]))
+    assert picture.shape[1] == len(PANELS) * 32 * SCALE and picture.shape[0] > 24 * SCALE
+    only_train = write_dataset(tmp_path / "train-only", maps=report["train_maps"], frames_per_map=2)
+    with pytest.raises(ViewError, match="every map was used"):
+        render_predictions(tmp_path / "run" / "best.pt", only_train, tmp_path / "view2")
