@@ -16,3 +16,7 @@ class LogError(DatasetError):
 
 class TruncatedLogWarning(UserWarning):
     """An MCAP walk log ends before its footer (writer killed); what precedes the cut was read."""
+
+
+class ShardError(DatasetError):
+    """A labelled-frame dataset or shard that cannot be trusted: missing, changed since its manifest, another schema."""

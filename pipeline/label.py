@@ -1,0 +1,260 @@
+"""Stage 2, label: MCAP walk logs -> Parquet shards of back-projected partial labels (DESIGN.md §5, §6, §12).
+
+    report = label(LabelConfig(), "runs/logs", "runs/dataset", workers=2)
+
+Work unit = one log = one shard, ``data/shard-<log stem>.parquet``, written
+under a temporary name and renamed when complete. A re-run skips every shard
+whose footer records the same source log (sha256), label config and schema
+version, and redoes the rest, so a killed run, resumed, ends with the same
+bytes. The manifest is written last, after the card and ``label.json``.
+
+The labels come from agent-side data only (:func:`agent_inputs`: depth,
+intrinsics, estimated poses, damage and bump feedback). The log is read once
+with its ground truth, which goes only into the ``gt_navigability`` column and
+the label-quality counts, never into the labeller.
+
+A log that cannot be read (not MCAP, a missing topic, an image size that
+disagrees with the calibration) fails alone with a one-line error naming it;
+the others go on, and the report lists the failures. A truncated log is
+labelled up to its cut, with its warning in the report.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from l2m.datasets.dataset_card import write_card
+from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
+from l2m.datasets.files import TMP_SUFFIX, atomic_path, write_json_atomic
+from l2m.datasets.manifest import DATA_DIR, SCHEMA_VERSION, ShardFile, sha256_file, write_manifest
+from l2m.datasets.shards import REPORT_NAME, ShardWriter, label_quality, read_counts, shard_name
+from l2m.datasets.walk_log import Walk, read_walks
+from l2m.sim.camera import PinholeCamera
+
+from .backproject import LabelConfig, label_walk
+from .executor import run_units
+from .progress import stage_progress
+
+
+class LabelError(Exception):
+    """The label stage cannot start: no logs, or an output directory it must not write into."""
+
+
+@dataclass(frozen=True)
+class LabelUnit:
+    """One log to label into one shard (plain values: picklable for any executor)."""
+
+    log: str  # path of the MCAP walk log
+    shard: str  # path of the shard to write
+    config: dict  # LabelConfig.to_dict()
+
+
+def agent_inputs(walk: Walk) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, PinholeCamera]:
+    """What the labeller may see of a walk: depth (F, H, W), estimated poses (F, 3), damage (F,), bump (F,), camera.
+
+    Nothing of the ground truth (true pose, navigability) passes through here.
+    """
+    frames = walk.frames
+    depth = np.stack([f.depth for f in frames])
+    poses = np.array([f.pose for f in frames], dtype=np.float64)
+    damage = np.array([f.feedback.damage for f in frames], dtype=np.float64)
+    bump = np.array([f.feedback.bump for f in frames], dtype=bool)
+    return depth, poses, damage, bump, walk.camera
+
+
+def label_unit(unit: LabelUnit) -> dict:
+    """Label one log into its shard, or skip it if the shard is already done. Never raises on bad input.
+
+    Returns ``{"log", "shard", "ok", "skipped", "error", "truncated", "frames", "seconds", "entry", "counts"}``.
+    """
+    log, shard = Path(unit.log), Path(unit.shard)
+    result = {"log": log.name, "shard": shard.name, "ok": False, "skipped": False, "error": "", "truncated": "", "frames": 0}
+    start = time.perf_counter()
+    try:
+        source_sha = sha256_file(log)
+        extra = {"source_log": log.name, "source_sha256": source_sha, "label_config": unit.config}
+        done = _finished(shard, extra)
+        if done is None:
+            _write_shard(log, shard, LabelConfig.from_dict(unit.config), extra)
+            done = read_counts(shard)
+            result["frames"] = done["rows"]
+        else:
+            result["skipped"] = True
+    except DatasetError as exc:
+        result["error"] = str(exc)
+        return result
+    except OSError as exc:
+        result["error"] = f"{log}: {exc.strerror or exc}"
+        return result
+    result.update(ok=True, truncated=done["extra"].get("truncated", ""), counts=done, seconds=time.perf_counter() - start)
+    result["entry"] = ShardFile(
+        path=f"{DATA_DIR}/{shard.name}",
+        rows=done["rows"],
+        bytes=shard.stat().st_size,
+        sha256=sha256_file(shard),
+        walks=tuple(done["walks"]),
+        map_seeds=tuple(done["map_seeds"]),
+        row_groups=done["row_groups"],
+        source_log=log.name,
+    )
+    return result
+
+
+def _finished(shard: Path, extra: dict) -> dict | None:
+    """The shard's counts if it is complete and made from this very log and config, else None."""
+    if not shard.is_file():
+        return None
+    try:
+        done = read_counts(shard)
+    except DatasetError:
+        return None
+    same = all(done["extra"].get(k) == v for k, v in extra.items())
+    return done if same and done["schema_version"] == SCHEMA_VERSION else None
+
+
+def _write_shard(log: Path, shard: Path, config: LabelConfig, extra: dict) -> None:
+    """Stream the log's walks through the labeller into ``shard`` (atomically)."""
+    with atomic_path(shard) as tmp, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TruncatedLogWarning)
+        writer: ShardWriter | None = None
+        try:
+            for walk in read_walks(log, ground_truth=True):
+                if writer is None:
+                    writer = ShardWriter(tmp, width=walk.camera.width, height=walk.camera.height, K=walk.K, label_config=config.to_dict())
+                    first = walk
+                elif walk.camera != first.camera or not np.array_equal(walk.K, first.K):
+                    raise LogError(f"{log}: walk {walk.walk_id} has camera {walk.camera.resolution} K={walk.K.ravel().tolist()}, unlike walk {first.walk_id}")
+                depth, poses, damage, bump, camera = agent_inputs(walk)
+                labels, weights, _ = label_walk(depth, poses, damage, bump, camera, config)
+                writer.write_walk(
+                    walk_id=walk.walk_id,
+                    map_seed=walk.map_seed,
+                    steps=np.array([f.step for f in walk.frames]),
+                    log_time_ns=np.array([f.log_time_ns for f in walk.frames]),
+                    rgb=np.stack([f.rgb for f in walk.frames]),
+                    depth_m=depth,
+                    label=labels,
+                    weight=weights,
+                    pose=poses,
+                    source_log=log.name,
+                    gt_navigability=np.stack([f.gt_navigability for f in walk.frames]),  # measuring only
+                )
+            truncated = [str(w.message) for w in caught if issubclass(w.category, TruncatedLogWarning)]
+            if writer is None:
+                raise LogError(truncated[0] if truncated else f"{log}: no frames to label")
+            writer.finish({**extra, "truncated": truncated[0] if truncated else ""})
+        finally:
+            if writer is not None:
+                writer.close()
+    for w in caught:
+        if not issubclass(w.category, TruncatedLogWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, workers: int = 1, *, quiet: bool = False) -> dict:
+    """Label every ``*.mcap`` log in ``logs_dir`` into the dataset directory ``out_dir``; returns the report.
+
+    The report (also ``out_dir/label.json``) lists failed logs under ``failed``;
+    the caller decides the exit status.
+    """
+    logs_dir, out = Path(logs_dir), Path(out_dir)
+    logs = sorted(p for p in logs_dir.glob("*.mcap") if p.is_file()) if logs_dir.is_dir() else []
+    if not logs:
+        raise LabelError(f"{logs_dir}: no MCAP logs (*.mcap) to label")
+    if out.resolve() == logs_dir.resolve():
+        raise LabelError(f"{out}: the dataset directory must not be the logs directory")
+    data = out / DATA_DIR
+    data.mkdir(parents=True, exist_ok=True)
+    units = [LabelUnit(str(log), str(out / shard_name(log.name)), config.to_dict()) for log in logs]
+    removed = _remove_stale(data, {Path(u.shard).name for u in units})
+
+    start = time.perf_counter()
+    results, frames_done = [], 0
+    with stage_progress(quiet=quiet) as progress:
+        task = progress.add_task("label", total=len(units), rate="")
+        for _, result in run_units(label_unit, units, workers):
+            results.append(result)
+            frames_done += result["frames"]
+            if result["error"]:
+                progress.console.print(f"[red]error[/red] {result['error']}", markup=True, highlight=False)
+            elif result["truncated"] and not result["skipped"]:
+                progress.console.print(f"[yellow]warning[/yellow] {result['truncated']}", markup=True, highlight=False)
+            rate = frames_done / max(time.perf_counter() - start, 1e-9)
+            progress.update(task, advance=1, rate=f"{rate:,.0f} frames/s")
+    seconds = time.perf_counter() - start
+
+    results.sort(key=lambda r: r["log"])
+    good = _one_camera([r for r in results if r["ok"]], data)
+    failed = [{"log": r["log"], "error": r["error"]} for r in results if r["error"]]
+    report = _report(config, logs_dir, out, good, failed, removed, frames_done, seconds)
+    write_json_atomic(out / REPORT_NAME, report)
+    if good:
+        width, height, K = good[0]["counts"]["width"], good[0]["counts"]["height"], good[0]["counts"]["K"]
+        entries = [r["entry"] for r in good]
+        write_card(out, entries, report, width=width, height=height)
+        write_manifest(out, entries, width=width, height=height, K=K, label_config=config.to_dict())
+    return report
+
+
+def _remove_stale(data: Path, wanted: set[str]) -> list[str]:
+    """Delete shards of logs no longer in the logs directory, and temporary files of a killed run."""
+    removed = []
+    for path in sorted(data.glob("shard-*.parquet*")):
+        if path.name not in wanted or path.name.endswith(TMP_SUFFIX):
+            path.unlink()
+            if not path.name.endswith(TMP_SUFFIX):
+                removed.append(path.name)
+    return removed
+
+
+def _one_camera(good: list[dict], data: Path) -> list[dict]:
+    """Keep the shards whose camera matches the first (sorted by log); the others fail by name and are removed."""
+    if not good:
+        return good
+    first = good[0]["counts"]
+    kept = []
+    for r in good:
+        c = r["counts"]
+        if (c["width"], c["height"]) == (first["width"], first["height"]) and np.allclose(c["K"], first["K"]):
+            kept.append(r)
+            continue
+        (data / r["shard"]).unlink(missing_ok=True)
+        r.update(ok=False, error=f"{r['log']}: camera {c['width']}x{c['height']} differs from {good[0]['log']}'s {first['width']}x{first['height']}: one dataset holds one camera")
+    return kept
+
+
+def _report(config, logs_dir, out, good, failed, removed, frames_done, seconds) -> dict:
+    pixels = np.sum([r["counts"]["label_pixels"] for r in good], axis=0) if good else np.zeros(3, np.int64)
+    truly = np.sum([r["counts"]["label_gt_navigable_pixels"] for r in good], axis=0) if good else np.zeros(3, np.int64)
+    total = max(1, int(pixels.sum()))
+    frames = sum(r["counts"]["rows"] for r in good)
+    return {
+        "stage": "label",
+        "logs_dir": str(logs_dir),
+        "out_dir": str(out),
+        "config": config.to_dict(),
+        "logs": len(good) + len(failed),
+        "shards": len(good),
+        "shards_written": sum(1 for r in good if not r["skipped"]),
+        "shards_skipped": sum(1 for r in good if r["skipped"]),
+        "stale_shards_removed": removed,
+        "failed": failed,
+        "truncated": [{"log": r["log"], "warning": r["truncated"]} for r in good if r["truncated"]],
+        "frames": frames,
+        "frames_with_labels": sum(r["counts"]["labelled_frames"] for r in good),
+        "walks": sum(len(r["counts"]["walks"]) for r in good),
+        "map_seeds": sorted({m for r in good for m in r["counts"]["map_seeds"]}),
+        "label_pixels": {"unknown": int(pixels[0]), "navigable": int(pixels[1]), "non_navigable": int(pixels[2])},
+        "fraction_unknown": round(int(pixels[0]) / total, 6),
+        "fraction_navigable": round(int(pixels[1]) / total, 6),
+        "fraction_non_navigable": round(int(pixels[2]) / total, 6),
+        **label_quality(pixels.tolist(), truly.tolist()),
+        "frames_labelled_now": frames_done,
+        "seconds": round(seconds, 3),
+        "frames_per_s": round(frames_done / seconds, 1) if seconds > 0 else 0.0,
+    }
