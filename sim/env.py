@@ -32,7 +32,8 @@ from .world import AGENT_RADIUS, BARREL_RADIUS, GRID_RES, LAVA_DAMAGE, MONSTER_D
 STEP_SECONDS = 0.1  # simulated time per action
 SUBSTEPS = 2  # physics substeps per action: 12.5 cm each at full speed, half the body radius: no tunnelling
 CONTACT_SLACK = 0.05  # m, monster contact counts within this gap
-NOISE_BANK = 1 << 20  # normal samples drawn per episode for depth noise
+NOISE_BANK = 1 << 18  # depth noise factors drawn once per Env; each frame reads a window at a random offset
+OPEN_AHEAD = (1.0, 2.0)  # m: a random start faces floor the body fits on at these distances
 SHOVE_RANGE = 2.0  # m, only monsters this close to the agent need a physics body update
 
 
@@ -46,12 +47,15 @@ class Env:
         self.config = config
         self.camera = PinholeCamera(config.width, config.height, config.hfov_deg, config.camera_height)
         self.renderer = Renderer(world, self.camera, config.max_depth)
-        self._space, self._agent, self._monster_bodies = self._build_space()
+        self._space = self._build_space()
+        self._agent, self._monster_bodies = self._new_bodies()
         # Where the agent may start a random walk: passable, off lava, 0.5 m from everything.
         roomy = world.passable & (world.floor != Floor.LAVA)
         self._start_cells = np.flatnonzero(roomy)
         self._monster_ok_flat = (world.passable & (world.floor != Floor.LAVA)).ravel()
         self._rng = np.random.default_rng()  # unseeded until reset(seed=...), as in Gymnasium
+        bank_rng = np.random.default_rng([world.seed, 0xD5])
+        self._noise_bank = 1.0 + config.depth_noise * bank_rng.standard_normal(NOISE_BANK, dtype=np.float32)
         self._monsters = np.zeros((0, 2), np.float32)
         self._monster_heading = np.zeros(0, np.float32)
         self._odom = (0.0, 0.0, 0.0)
@@ -68,19 +72,14 @@ class Env:
         if "pose" in options:
             x, y, th = (float(v) for v in options["pose"])
         elif options.get("random_start"):
-            cy, cx = divmod(int(self._start_cells[self._rng.integers(0, len(self._start_cells))]), self.world.shape[1])
-            x, y, th = (cx + 0.5) * GRID_RES, (cy + 0.5) * GRID_RES, float(self._rng.uniform(-math.pi, math.pi))
+            x, y, th = self._random_start()
         else:
             x, y, th = self.world.start
-        self._agent.position = (x, y)
-        self._agent.velocity = (0.0, 0.0)
-        self._agent.angle = th
         spawns = self.world.monster_spawns if self.config.monsters else np.zeros((0, 2), np.float32)
         self._monsters = spawns.astype(np.float32).copy()
         self._monster_heading = self._rng.uniform(-math.pi, math.pi, size=len(spawns)).astype(np.float32)
-        self._sync_monster_bodies()
+        self._reset_bodies(x, y, th)
         self._was_near = np.zeros(len(spawns), dtype=bool)
-        self._noise_bank = 1.0 + self.config.depth_noise * self._rng.standard_normal(NOISE_BANK, dtype=np.float32)
         self._odom = (x, y, th)
         self._health = self.config.health
         self._step = 0
@@ -121,6 +120,29 @@ class Env:
 
     # -- internals -------------------------------------------------------------------
 
+    def _random_start(self) -> tuple[float, float, float]:
+        """A random pose off lava with room ahead, so a walk starts with floor in view."""
+        w = self.world.shape[1]
+        for _ in range(64):
+            cy, cx = divmod(int(self._start_cells[self._rng.integers(0, len(self._start_cells))]), w)
+            x, y, th = (cx + 0.5) * GRID_RES, (cy + 0.5) * GRID_RES, float(self._rng.uniform(-math.pi, math.pi))
+            ahead = [self.world.cell_of(x + d * math.cos(th), y + d * math.sin(th)) for d in OPEN_AHEAD]
+            if all(self.world.passable[iy, ix] for iy, ix in ahead):
+                break
+        return x, y, th
+
+    def _reset_bodies(self, x: float, y: float, th: float) -> None:
+        """Place a fresh agent and fresh monsters. Reusing the old bodies would carry over
+        pymunk's cached contacts and the position-correction velocity of the last step:
+        an episode must not depend on the one before it."""
+        for body in [self._agent, *self._monster_bodies]:
+            self._space.remove(body, *body.shapes)
+        self._agent, self._monster_bodies = self._new_bodies()
+        self._agent.position = (x, y)
+        self._agent.angle = th
+        for body, (mx, my) in zip(self._monster_bodies, self._monsters):
+            body.position = (float(mx), float(my))
+
     def _build_space(self):
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
@@ -143,24 +165,26 @@ class Env:
             circ.friction = 1.0
             shapes.append(circ)
         space.add(*shapes)
+        return space
+
+    def _new_bodies(self) -> tuple[pymunk.Body, list[pymunk.Body]]:
+        """The agent (dynamic) and the monsters (kinematic), as fresh pymunk bodies in the space."""
         agent = pymunk.Body(1.0, float("inf"))
         agent_shape = pymunk.Circle(agent, AGENT_RADIUS)
         agent_shape.friction = 1.0
-        space.add(agent, agent_shape)
+        self._space.add(agent, agent_shape)
         monsters = []
-        if self.config.monsters:
-            for _ in range(len(self.world.monster_spawns)):
-                mb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-                ms = pymunk.Circle(mb, MONSTER_RADIUS)
-                ms.friction = 0.5
-                space.add(mb, ms)
-                monsters.append(mb)
-        return space, agent, monsters
+        for _ in range(len(self.world.monster_spawns) if self.config.monsters else 0):
+            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            shape = pymunk.Circle(body, MONSTER_RADIUS)
+            shape.friction = 0.5
+            self._space.add(body, shape)
+            monsters.append(body)
+        return agent, monsters
 
-    def _sync_monster_bodies(self, near: np.ndarray | None = None) -> None:
-        """Move the monsters' kinematic bodies to their positions (only those in ``near`` if given)."""
-        ks = range(len(self._monster_bodies)) if near is None else np.flatnonzero(near)
-        for k in ks:
+    def _sync_monster_bodies(self, which: np.ndarray) -> None:
+        """Move the kinematic bodies of the monsters selected by ``which`` (M,) bool to their positions."""
+        for k in np.flatnonzero(which):
             self._monster_bodies[k].position = (float(self._monsters[k, 0]), float(self._monsters[k, 1]))
 
     def _move_monsters(self) -> None:
@@ -186,7 +210,7 @@ class Env:
         # A blocked monster turns a quarter circle, left or right at random.
         self._monster_heading = np.where(ok, heading, heading + np.copysign(math.pi / 2, noise[n:])).astype(np.float32)
         near = dist < SHOVE_RANGE
-        self._sync_monster_bodies(near=near | self._was_near)  # bodies that just left range get their final position
+        self._sync_monster_bodies(near | self._was_near)  # bodies that just left range get their final position
         self._was_near = near
 
     def _integrate_odometry(self, dx: float, dy: float, dth: float) -> None:
@@ -223,7 +247,7 @@ class Env:
         pose = (float(x), float(y), float(th))
         rgb, depth, nav = self.renderer.render(pose, self._monsters)
         if self.config.depth_noise > 0:
-            # A window at a random offset into this episode's bank of noise factors:
+            # A window at a random offset into this map's bank of noise factors:
             # 40x cheaper than drawing a fresh normal per pixel every step.
             off = int(self._rng.integers(0, len(self._noise_bank) - depth.size))
             depth *= self._noise_bank[off : off + depth.size].reshape(depth.shape)

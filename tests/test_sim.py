@@ -159,6 +159,25 @@ def test_same_seed_same_bytes_and_different_seeds_differ():
     assert np.array_equal(generate_map(5).walls, a.walls)
 
 
+def test_reset_forgets_the_previous_episode():
+    world = generate_map(1)
+
+    def walk(env):
+        obs, _ = env.reset(seed=3, options={"random_start": True})
+        out = [obs.depth.tobytes()]
+        for a in [0] * 12 + [1, 0, 0]:
+            obs, _, _ = env.step(a)
+            out.append(obs.depth.tobytes())
+        return out
+
+    fresh = walk(Env(world, EnvConfig(width=64, height=48)))
+    used = Env(world, EnvConfig(width=64, height=48))
+    used.reset(seed=99)
+    for a in [0] * 40:
+        used.step(a)
+    assert walk(used) == fresh
+
+
 @pytest.mark.parametrize("seed", [0, 7, 1003])
 def test_rooms_are_connected(seed):
     import cv2
