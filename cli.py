@@ -58,11 +58,19 @@ def collect(
 
 
 @app.command()
-def inspect(path: Path = typer.Argument(..., help="an MCAP walk log")) -> None:
-    """Print a log's topics, schemas, message counts, duration, walks and events."""
+def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a dataset directory written by label")) -> None:
+    """Print a log's topics, schemas, message counts, duration, walks and events; or verify and summarise a dataset."""
     from l2m.datasets.errors import DatasetError
     from l2m.pipeline.inspect_log import inspect_log
 
+    if path.is_dir():
+        from l2m.pipeline.inspect_dataset import inspect_dataset
+
+        try:
+            typer.echo("\n".join(inspect_dataset(path).lines()))
+        except DatasetError as exc:
+            fail(str(exc))
+        return
     try:
         summary = inspect_log(path)
     except DatasetError as exc:
@@ -123,6 +131,36 @@ def train(
         f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
         f"{report['checkpoint']}"
     )
+
+
+@app.command()
+def label(
+    logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
+    out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
+    workers: int = typer.Option(1, help="processes (one log per unit)"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
+    from l2m.pipeline.backproject import LabelConfig
+    from l2m.pipeline.label import LabelError
+    from l2m.pipeline.label import label as run_label
+
+    try:
+        report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
+    except (LabelError, OSError) as exc:
+        fail(str(exc))
+    for item in report["truncated"]:
+        typer.echo(f"warning: {item['warning']}", err=True)
+    quality = ", ".join(f"{k} {report[k]:.3f}" for k in ("precision_navigable", "precision_non_navigable") if report[k] is not None)
+    typer.echo(
+        f"labelled {report['frames']} frames of {report['walks']} walks into {report['shards']} shards under {out} "
+        f"({report['shards_skipped']} already there; {report['frames_per_s']:.0f} frames/s); "
+        f"navigable {100 * report['fraction_navigable']:.1f}%, non-navigable {100 * report['fraction_non_navigable']:.1f}% of pixels; {quality}"
+    )
+    if report["failed"]:
+        for item in report["failed"]:
+            typer.echo(f"error: {item['error']}", err=True)
+        fail(f"{len(report['failed'])} of {report['logs']} logs failed: {', '.join(item['log'] for item in report['failed'])}")
 
 
 if __name__ == "__main__":

@@ -54,8 +54,8 @@ class LabelConfig:
     body_height: float = 1.0  # m, non-navigable cylinders reach up to this height
     damage_radius_per_hp: float = 0.03  # m of non-navigable radius per health point lost in one step
     max_damage_radius: float = 1.0  # m, cap on the damage radius
-    bump_distance: float = 0.4  # m, a bump's point lies this far ahead of the agent's centre
-    bump_radius: float = 0.2  # m, radius of a bump's disc
+    bump_distance: float = 0.45  # m, a bump's point lies this far ahead of the agent's centre
+    bump_radius: float = 0.3  # m, radius of a bump's disc: from 0.15 m ahead, through the obstacle at the body's front
     min_weight_distance: float = 0.1  # m, weight = 1 / max(distance, this), so at most 10 / m
     merge_distance: float = 0.03  # m, points of one kind and radius closer than this count once (a stuck agent jitters)
     # A floor pixel inside discs of both kinds: True, non-navigable unless a traversed

@@ -1,0 +1,97 @@
+"""Pictures of labelled frames, like the paper's Figure 3: RGB | labels over RGB | ground truth over RGB.
+
+Labels: navigable green, non-navigable red, unknown untouched. The ground-truth
+panel uses the same colours for the truly navigable and non-navigable pixels,
+to show what the labels got right, and how much they leave unknown.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+from l2m.datasets.shards import NAVIGABLE, NON_NAVIGABLE, decode_table, open_dataset
+
+SCALE = 4  # upscaling of each panel (nearest neighbour: labels stay crisp)
+ALPHA = 0.55  # opacity of the label colours
+GREEN = np.array([40, 200, 40], np.float32)  # RGB
+RED = np.array([230, 30, 30], np.float32)
+SAMPLED_ROW_GROUPS = 32  # row groups scanned for frames worth showing
+PER_WALK = 2  # at most this many frames of one walk
+
+
+def overlay(rgb: np.ndarray, navigable: np.ndarray, non_navigable: np.ndarray) -> np.ndarray:
+    """RGB (H, W, 3) uint8 with navigable pixels tinted green and non-navigable red; the rest untouched."""
+    out = rgb.astype(np.float32)
+    out[navigable] = (1 - ALPHA) * out[navigable] + ALPHA * GREEN
+    out[non_navigable] = (1 - ALPHA) * out[non_navigable] + ALPHA * RED
+    return out.round().astype(np.uint8)
+
+
+def label_panel(rgb: np.ndarray, label: np.ndarray, gt: np.ndarray, caption: str) -> np.ndarray:
+    """One frame's picture (BGR): RGB | labels over RGB | ground truth over RGB, with a caption above."""
+    panels = [rgb, overlay(rgb, label == NAVIGABLE, label == NON_NAVIGABLE), overlay(rgb, gt, ~gt)]
+    h, w = rgb.shape[:2]
+    gap = np.full((h * SCALE, 4, 3), 255, np.uint8)
+    row = [cv2.resize(p, (w * SCALE, h * SCALE), interpolation=cv2.INTER_NEAREST) for p in panels]
+    body = np.hstack([row[0], gap, row[1], gap, row[2]])
+    head = np.full((22, body.shape[1], 3), 255, np.uint8)
+    cv2.putText(head, caption, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return cv2.cvtColor(np.vstack([head, body]), cv2.COLOR_RGB2BGR)
+
+
+def _pick(dataset) -> list[tuple]:
+    """(score, kind, shard, group, row, walk, step) candidates from row groups spread evenly over the dataset."""
+    units = [(f, g) for f in dataset.files for g in range(f.row_groups)]
+    stride = max(1, len(units) // SAMPLED_ROW_GROUPS)
+    found = []
+    for shard, group in units[::stride]:
+        table = pq.ParquetFile(dataset.shard_path(shard)).read_row_group(group, columns=["walk_id", "step", "label"])
+        frames = decode_table(table, dataset.width, dataset.height)
+        flat = frames["label"].reshape(len(frames["step"]), -1)
+        nav, non = (flat == NAVIGABLE).sum(axis=1), (flat == NON_NAVIGABLE).sum(axis=1)
+        for row, (walk, step) in enumerate(zip(frames["walk_id"], frames["step"])):
+            found.append((int(nav[row]), int(non[row]), shard, group, row, walk, int(step)))
+    return found
+
+
+def render_label_frames(dataset_dir: str | Path, out_dir: str | Path, n: int = 8) -> list[Path]:
+    """Write PNGs of ``n`` labelled frames of a dataset (half showing both kinds of label, half the most
+    navigable ground, at most two per walk) and a sheet of them all; returns the paths."""
+    dataset = open_dataset(dataset_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    candidates = _pick(dataset)
+    chosen, per_walk = [], {}
+    pixels = dataset.width * dataset.height
+    # Half the frames show both kinds of label (the most of the rarer one), half the most
+    # navigable ground; frames filled by a wall the agent bumped into say little.
+    scores = (lambda c: min(c[0], c[1]), lambda c: c[0])
+    for score, quota in zip(scores, (n // 2, n - n // 2)):
+        ranked = sorted((c for c in candidates if score(c) > 0 and c[0] + c[1] < 0.6 * pixels), key=lambda c: (-score(c), c[5], c[6]))
+        taken = 0
+        for c in ranked:
+            if taken == quota:
+                break
+            if c in chosen or per_walk.get(c[5], 0) >= PER_WALK:
+                continue
+            chosen.append(c)
+            per_walk[c[5]] = per_walk.get(c[5], 0) + 1
+            taken += 1
+    paths, pictures = [], []
+    for k, (_, _, shard, group, row, walk, step) in enumerate(chosen):
+        table = pq.ParquetFile(dataset.shard_path(shard)).read_row_group(group, columns=["rgb", "label", "gt_navigability"])
+        frame = decode_table(table.slice(row, 1), dataset.width, dataset.height)
+        picture = label_panel(frame["rgb"][0], frame["label"][0], frame["gt_navigability"][0], f"{walk} step {step}: rgb | labels | ground truth")
+        path = out / f"labels-{k:02d}-{walk}-s{step:03d}.png"
+        cv2.imwrite(str(path), picture)
+        paths.append(path)
+        pictures.append(picture)
+    if pictures:
+        sheet = out / "labels-sheet.png"
+        cv2.imwrite(str(sheet), np.vstack(pictures))
+        paths.append(sheet)
+    return paths
