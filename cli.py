@@ -163,5 +163,44 @@ def label(
         fail(f"{len(report['failed'])} of {report['logs']} logs failed: {', '.join(item['log'] for item in report['failed'])}")
 
 
+@app.command()
+def evaluate(
+    model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
+    out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
+    maps: str = typer.Option("test", help="map seeds: test, train, A-B or A,B,C"),
+    task: str = typer.Option("all", help="exploration, navigation, segmentation or all"),
+    runs: int = typer.Option(5, help="exploration episodes per map"),
+    exploration_steps: int = typer.Option(2000, help="steps per exploration episode (it also ends at 100 damage)"),
+    navigation_steps: int = typer.Option(1000, help="steps per navigation trial"),
+    resolution: str = typer.Option("96x72", help="camera image WxH"),
+    replays: bool = typer.Option(True, help="write one MCAP replay per episode"),
+    workers: int = typer.Option(1, help="processes (one episode per unit)"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
+    from l2m.models.unet import ModelError
+    from l2m.pipeline.evaluate import TASKS, EvalConfig, EvaluateError
+    from l2m.pipeline.evaluate import evaluate as run_evaluate
+    from l2m.sim.maps import MapSpecError
+
+    if task != "all" and task not in TASKS:
+        fail(f"--task must be exploration, navigation, segmentation or all, got {task!r}")
+    try:
+        config = EvalConfig(
+            maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
+            navigation_steps=navigation_steps, resolution=resolution, replays=replays,
+        )
+        report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
+    except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
+        fail(str(exc))
+    typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
+    seg = report["segmentation"].get("all")
+    for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
+        value = report[key]
+        typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
+    if seg:
+        typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
 if __name__ == "__main__":
     app()

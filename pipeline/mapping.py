@@ -23,6 +23,7 @@ obstacles. Everything is vectorised over rays, pixels and cells.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -202,27 +203,44 @@ def semantic_map(
     low = usable & (points[..., 2] > config.floor_tolerance) & (points[..., 2] < camera.mount_height)
 
     row0, col0, row1, col1 = grid.window(pose[:2], config.semantic_range)
-    rows, cols = np.mgrid[row0:row1, col0:col1]
-    centres = grid.to_world(np.stack([rows, cols], axis=-1))  # (h, w, 2)
-    ground = np.concatenate([centres, np.zeros(centres.shape[:-1] + (1,))], axis=-1)
+    hazard = np.full((row1 - row0, col1 - col0), np.nan, dtype=np.float32)
+    # Only cells in range and inside the horizontal field of view can be seen.
+    cells = _disk_offsets(int(math.ceil(config.semantic_range / grid.cell_size))) + grid.to_cell(np.asarray(pose[:2]))
+    rel = grid.to_world(cells) - np.asarray(pose[:2])
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    ahead = rel[:, 0] * c + rel[:, 1] * s
+    right = rel[:, 0] * s - rel[:, 1] * c
+    keep = (np.hypot(rel[:, 0], rel[:, 1]) <= config.semantic_range) & (np.abs(right) < ahead * (camera.cx / camera.fx))
+    keep &= grid.contains(cells)
+    cells = cells[keep]
+    ground = np.concatenate([grid.to_world(cells), np.zeros((len(cells), 1))], axis=1)
     u, v, _ = camera.project(world_to_camera(ground, pose, camera.mount_height))
-    near = np.hypot(centres[..., 0] - pose[0], centres[..., 1] - pose[1]) <= config.semantic_range
-    seen = near & np.isfinite(u) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    iu = np.where(seen, u, 0).astype(np.int64)
-    iv = np.where(seen, v, 0).astype(np.int64)
-    seen &= floor[iv, iu]
-    hazard = np.where(seen, p_nonnav[iv, iu], np.nan).astype(np.float32)
+    seen = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    iu, iv = u[seen].astype(np.int64), v[seen].astype(np.int64)
+    on_floor = floor[iv, iu]
+    cells = cells[seen][on_floor] - np.array([row0, col0])
+    hazard[cells[:, 0], cells[:, 1]] = p_nonnav[iv[on_floor], iu[on_floor]]
 
-    cells = grid.to_cell(points[low][:, :2]) - np.array([row0, col0])
-    h, w = hazard.shape
-    inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
-    flat = cells[inside, 0] * w + cells[inside, 1]
-    count = np.bincount(flat, minlength=h * w).reshape(h, w)
-    total = np.bincount(flat, weights=p_nonnav[low][inside].astype(np.float64), minlength=h * w).reshape(h, w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        splat = np.where(count > 0, total / count, np.nan).astype(np.float32)
-    hazard = np.fmax(hazard, splat)  # NaN only where both are NaN
+    if low.any():
+        cells = grid.to_cell(points[low][:, :2]) - np.array([row0, col0])
+        h, w = hazard.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+        flat, which = np.unique(cells[inside, 0] * w + cells[inside, 1], return_inverse=True)
+        mean = np.bincount(which, weights=p_nonnav[low][inside]) / np.bincount(which)
+        r, q = np.divmod(flat, w)
+        hazard[r, q] = np.fmax(hazard[r, q], mean)  # fmax: a NaN (unseen floor) gives way
     return row0, col0, hazard
+
+
+@functools.lru_cache(maxsize=8)
+def _disk_offsets(radius_cells: int) -> np.ndarray:
+    """(N, 2) int (row, col) offsets of the cells within ``radius_cells`` of a centre cell (shared, do not modify)."""
+    r = radius_cells + 1
+    rows, cols = np.mgrid[-r : r + 1, -r : r + 1]
+    inside = rows**2 + cols**2 <= r * r
+    out = np.stack([rows[inside], cols[inside]], axis=1).astype(np.int64)
+    out.flags.writeable = False
+    return out
 
 
 def egocentric_maps(

@@ -1,0 +1,179 @@
+"""Evaluation replays: a walk log plus what the planner thought, step by step (DESIGN.md §4).
+
+A replay is a walk log written by :class:`ReplayWriter`, the collect stage's
+:class:`~l2m.datasets.walk_log.WalkLogWriter` with four more topics:
+
+| topic | schema | content |
+|---|---|---|
+| ``/nav/costmap`` | foxglove.Grid | the agent's fused global cost map, cropped to what it has observed; one ``uint8`` field ``cost``: 0 unobserved, 1 free .. 254 dearest hazard, 255 obstacle |
+| ``/nav/path`` | foxglove.SceneUpdate | the current plan, a line strip on the floor |
+| ``/nav/goal`` | foxglove.SceneUpdate | the current goal, a disc on the floor |
+| ``/nav/affordance`` | foxglove.RawImage ``rgb8`` | the camera image tinted red by the predicted P(non-navigable) |
+
+All four are in the ``world`` frame (the affordance image in ``camera``), so
+Foxglove's 3D panel shows the cost map under the ground-truth scene and both
+poses. The cost map and the path are the agent's, built at its *estimated*
+pose; the ground truth beside them is what lets a viewer see drift.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap.writer import Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from l2m.sim.camera import PinholeCamera
+from l2m.sim.world import WorldMap
+
+from . import topics as T
+from .walk_log import WalkLogWriter
+
+COSTMAP = "/nav/costmap"
+PATH = "/nav/path"
+GOAL = "/nav/goal"
+AFFORDANCE = "/nav/affordance"
+
+NAV_TOPICS: dict[str, type] = {COSTMAP: Grid, PATH: SceneUpdate, GOAL: SceneUpdate, AFFORDANCE: RawImage}
+
+COST_UNKNOWN, COST_OBSTACLE = 0, 255  # the two reserved values of the uint8 cost field
+_PATH_RGBA = (1.0, 0.1, 0.9, 1.0)
+_GOAL_RGBA = (0.1, 0.9, 0.2, 0.8)
+
+
+def register_nav_topics(writer: Writer) -> dict[str, int]:
+    """Register the /nav/ schemas and channels on ``writer``; return topic -> channel id."""
+    schemas: dict[str, int] = {}
+    channels = {}
+    for topic, cls in NAV_TOPICS.items():
+        name = cls.DESCRIPTOR.full_name
+        if name not in schemas:
+            data = build_file_descriptor_set(cls).SerializeToString()
+            schemas[name] = writer.register_schema(name, "protobuf", data)
+        channels[topic] = writer.register_channel(topic, "protobuf", schemas[name])
+    return channels
+
+
+def costmap_bytes(
+    cost: np.ndarray,
+    known: np.ndarray,
+    origin: tuple[float, float],
+    cell_size: float,
+    max_cost: float,
+    t_ns: int,
+) -> bytes:
+    """A Grid of the cost map, cropped to the bounding box of ``known`` cells.
+
+    cost: (rows, cols) float32, ``inf`` = obstacle, rows along +y from ``origin``
+    (the corner of cell (0, 0), world frame [m]); costs 1..``max_cost`` map to 1..254.
+    """
+    rows = np.flatnonzero(known.any(axis=1))
+    if rows.size == 0:
+        rows = cols = np.array([0])
+    else:
+        cols = np.flatnonzero(known.any(axis=0))
+    win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    c = cost[win]
+    scaled = np.clip(1.0 + 253.0 * (np.where(np.isfinite(c), c, max_cost) - 1.0) / max(max_cost - 1.0, 1e-6), 1, 254)
+    data = np.where(np.isinf(c), COST_OBSTACLE, scaled).astype(np.uint8)
+    data[~known[win]] = COST_UNKNOWN
+    msg = Grid(frame_id=T.WORLD_FRAME, column_count=data.shape[1], row_stride=data.shape[1], cell_stride=1)
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(t_ns, 10**9)
+    msg.pose.position.x = origin[0] + cols[0] * cell_size
+    msg.pose.position.y = origin[1] + rows[0] * cell_size
+    msg.pose.position.z = 0.01  # just above the floor, under the scene's patches
+    msg.pose.orientation.w = 1.0
+    msg.cell_size.x = msg.cell_size.y = cell_size
+    msg.fields.append(PackedElementField(name="cost", offset=0, type=PackedElementField.UINT8))
+    msg.data = np.ascontiguousarray(data).tobytes()
+    return msg.SerializeToString()
+
+
+def path_bytes(path_xy: np.ndarray | None, t_ns: int) -> bytes:
+    """A SceneUpdate with the plan as a line strip (entity ``path``; empty when there is none)."""
+    update = SceneUpdate()
+    entity = update.entities.add(frame_id=T.WORLD_FRAME, id="path")
+    entity.timestamp.seconds, entity.timestamp.nanos = divmod(t_ns, 10**9)
+    if path_xy is not None and len(path_xy) >= 2:
+        line = entity.lines.add(type=0, thickness=0.05)  # LINE_STRIP, metres
+        line.pose.orientation.w = 1.0
+        line.color.r, line.color.g, line.color.b, line.color.a = _PATH_RGBA
+        for x, y in np.asarray(path_xy, np.float64).tolist():
+            p = line.points.add()
+            p.x, p.y, p.z = x, y, 0.03
+    return update.SerializeToString()
+
+
+def goal_bytes(goal_xy: tuple[float, float] | None, t_ns: int) -> bytes:
+    """A SceneUpdate with the goal as a flat disc (entity ``goal``; empty when there is none)."""
+    update = SceneUpdate()
+    entity = update.entities.add(frame_id=T.WORLD_FRAME, id="goal")
+    entity.timestamp.seconds, entity.timestamp.nanos = divmod(t_ns, 10**9)
+    if goal_xy is not None:
+        cyl = entity.cylinders.add()
+        cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = float(goal_xy[0]), float(goal_xy[1]), 0.05
+        cyl.pose.orientation.w = 1.0
+        cyl.size.x = cyl.size.y = 0.5
+        cyl.size.z = 0.1
+        cyl.bottom_scale = cyl.top_scale = 1.0
+        cyl.color.r, cyl.color.g, cyl.color.b, cyl.color.a = _GOAL_RGBA
+    return update.SerializeToString()
+
+
+def affordance_overlay(rgb: np.ndarray, p_nonnav: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8: the camera image blended toward red where P(non-navigable) is high."""
+    a = (0.7 * np.clip(p_nonnav, 0.0, 1.0))[..., None]
+    red = np.array([255.0, 0.0, 0.0])
+    return (rgb.astype(np.float32) * (1.0 - a) + red * a).astype(np.uint8)
+
+
+def affordance_bytes(rgb: np.ndarray, p_nonnav: np.ndarray, t_ns: int) -> bytes:
+    """RawImage rgb8 of :func:`affordance_overlay`, in the ``camera`` frame."""
+    img = affordance_overlay(rgb, p_nonnav)
+    h, w = img.shape[:2]
+    msg = RawImage(frame_id=T.CAMERA_FRAME, width=w, height=h, encoding="rgb8", step=3 * w, data=img.tobytes())
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(t_ns, 10**9)
+    return msg.SerializeToString()
+
+
+class ReplayWriter(WalkLogWriter):
+    """A walk log with the /nav/ topics. Call :meth:`write_nav` for a step before its ``write_frame``."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        camera: PinholeCamera,
+        map_seed: int,
+        config: dict,
+        world: WorldMap | None = None,
+        flush_every: int = 8,
+    ) -> None:
+        super().__init__(path, camera=camera, map_seed=map_seed, config=config, world=world, flush_every=flush_every)
+        self._channels.update(register_nav_topics(self._writer))
+
+    def write_nav(
+        self,
+        *,
+        path_xy: np.ndarray | None,
+        goal_xy: tuple[float, float] | None,
+        costmap: tuple[np.ndarray, np.ndarray, tuple[float, float], float, float] | None = None,
+        affordance: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Log the planner's state at the next frame's time.
+
+        costmap: (cost, known, origin, cell_size, max_cost) as :func:`costmap_bytes` takes them, or None
+        affordance: (rgb, P(non-navigable)) of the frame, or None
+        """
+        t = self.log_time_ns
+        self._add(PATH, t, path_bytes(path_xy, t))
+        self._add(GOAL, t, goal_bytes(goal_xy, t))
+        if costmap is not None:
+            self._add(COSTMAP, t, costmap_bytes(*costmap, t_ns=t))
+        if affordance is not None:
+            self._add(AFFORDANCE, t, affordance_bytes(*affordance, t_ns=t))

@@ -1,0 +1,424 @@
+"""evaluate: the planner stack with and without affordance maps, on held-out maps (DESIGN.md §9).
+
+    report = evaluate(EvalConfig(), "runs/train/best.pt", "runs/eval")
+
+Three tasks, each split into work units (one episode, or one map's frames) run
+through :func:`~l2m.pipeline.executor.run_units`:
+
+- **exploration**: each agent of ``exploration_agents``, ``runs`` episodes per
+  test map from the map's start, until ``exploration_steps`` or
+  ``exploration_max_damage``. The metric is the floor area the centre scanline
+  has observed [m²], measured by the scorer on a map built at the *true* pose (so
+  odometry drift cannot inflate it), sampled every ``coverage_every`` steps.
+- **navigation**: each agent of ``navigation_agents``, one trial per map to
+  ``world.nav_goal``, given to the agent relative to its start; success when the
+  true pose comes within ``success_radius`` within ``navigation_steps``. Trials
+  run on past any damage, so success can be read against every damage budget;
+  the headline success and SPL (Anderson et al. 2018) allow
+  ``navigation_max_damage``. SPL's shortest path avoids lava (the generator
+  guarantees one).
+- **segmentation**: IoU, precision and recall of the model's non-navigable class
+  (P > 0.5) against the renderer's ground truth, on frames from random poses.
+
+Maps are split hazard-dense / hazard-sparse by ``l2m.sim.mapgen.hazard_split``.
+Each unit writes its result JSON (and, for episodes, an MCAP replay with the
+/nav/ topics) atomically; the JSON is the completion mark, so a re-run skips
+finished units. The scorer reads ground truth; the agents never do.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2m.datasets.files import atomic_path, write_json_atomic
+from l2m.datasets.nav_topics import ReplayWriter
+from l2m.datasets.walk_log import WalkEvent
+from l2m.sim.env import Env
+from l2m.sim.mapgen import generate_map, hazard_split
+from l2m.sim.maps import MapSpecError, parse_map_spec
+from l2m.sim.types import EnvConfig, Feedback
+from l2m.sim.world import GRID_RES, Floor
+
+from .agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
+from .eval_report import aggregate, write_markdown, write_plots
+from .executor import run_units
+from .mapping import GlobalMap
+from .planning import PlannerConfig, smooth_path
+from .progress import stage_progress
+
+TASKS = ("exploration", "navigation", "segmentation")
+
+
+class EvaluateError(ValueError):
+    """A bad evaluation setting or input (one line, naming the problem)."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Every figure of the protocol. Episodes depend only on this, the map and the model."""
+
+    maps: str = "test"  # map spec: test, train, A-B or A,B,C
+    tasks: tuple[str, ...] = TASKS
+    runs: int = 5  # exploration episodes per map
+    exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance")
+    exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
+    exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
+    coverage_every: int = 10  # steps between samples of the explored-area curve
+    navigation_agents: tuple[str, ...] = ("nav", "nav-replan1", "nav+affordance")
+    navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
+    success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
+    navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
+    damage_budgets: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, math.inf)
+    segmentation_frames: int = 40  # frames per map, from random free poses
+    resolution: str = "96x72"  # camera image size
+    monsters: bool = True  # dynamic hazards on
+    replays: bool = True  # write one MCAP replay per episode
+    replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
+    costmap_every: int = 10  # steps between /nav/costmap messages in the replay
+    seed: int = 0  # base of every episode's env and agent seed
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def __post_init__(self) -> None:
+        problems = []
+        try:
+            parse_map_spec(self.maps)
+        except MapSpecError as exc:
+            problems.append(str(exc))
+        bad_tasks = [t for t in self.tasks if t not in TASKS]
+        if bad_tasks or not self.tasks:
+            problems.append(f"tasks must be among {', '.join(TASKS)}, got {', '.join(self.tasks) or 'none'}")
+        for name in self.exploration_agents + self.navigation_agents:
+            if name not in AGENT_NAMES:
+                problems.append(f"unknown agent {name!r} (expected one of {', '.join(AGENT_NAMES)})")
+        if any(n.startswith("nav") for n in self.exploration_agents) or any(
+            not n.startswith("nav") for n in self.navigation_agents
+        ):
+            problems.append("exploration agents are random/frontier*, navigation agents nav*")
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if problems:
+            raise EvaluateError("invalid EvalConfig: " + "; ".join(problems))
+
+    @property
+    def env(self) -> EnvConfig:
+        w, h = (int(v) for v in self.resolution.lower().split("x"))
+        return EnvConfig(width=w, height=h, monsters=self.monsters)
+
+    def needs_model(self) -> bool:
+        agents = (self.exploration_agents if "exploration" in self.tasks else ()) + (
+            self.navigation_agents if "navigation" in self.tasks else ()
+        )
+        return "segmentation" in self.tasks or any(a.endswith("+affordance") for a in agents)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["damage_budgets"] = [b if math.isfinite(b) else "inf" for b in self.damage_budgets]
+        return out
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One piece of work: an episode (task, agent, map, run) or a map's segmentation frames."""
+
+    task: str
+    map_seed: int
+    agent: str = ""
+    run: int = 0
+    out_dir: str = ""
+    model_path: str | None = None
+    config: EvalConfig = field(default_factory=EvalConfig)
+
+    @property
+    def name(self) -> str:
+        return f"m{self.map_seed:04d}-r{self.run:02d}"
+
+    def result_path(self) -> Path:
+        return Path(self.out_dir) / "episodes" / self.task / (self.agent or "model") / f"{self.name}.json"
+
+    def replay_path(self) -> Path:
+        return Path(self.out_dir) / "replays" / self.task / self.agent / f"{self.name}.mcap"
+
+
+def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
+    """The seed of one episode's env and agent: a hash of the base seed, the map and the run."""
+    return int(np.random.SeedSequence([config.seed, map_seed, run]).generate_state(1)[0])
+
+
+_MODELS: dict[str, Any] = {}  # checkpoint path -> loaded network, one per worker process
+
+
+def _model(path: str):
+    """The network of a checkpoint, loaded once per process, batch norm folded in for inference.
+
+    Inference here is one frame at a time, interleaved with the sim: one torch
+    thread per worker process is fastest (two threads on two busy cores were
+    measured 20x slower at batch 1 from oversubscription).
+    """
+    if path not in _MODELS:
+        import torch  # only where a model is used
+
+        from l2m.models.inference import fuse_batch_norm, load_model
+
+        torch.set_num_threads(1)
+        _MODELS[path] = fuse_batch_norm(load_model(path))
+    return _MODELS[path]
+
+
+def model_affordance(path: str):
+    """The affordance callable of a checkpoint: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
+    from l2m.models.inference import predict
+
+    model = _model(path)
+    return lambda rgbd: predict(model, rgbd)
+
+
+def relative_goal(start: tuple[float, float, float], goal: tuple[float, float]) -> tuple[float, float]:
+    """``goal`` (world xy) in the start pose's frame: (forward, left) [m]."""
+    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    c, s = math.cos(start[2]), math.sin(start[2])
+    return (dx * c + dy * s, -dx * s + dy * c)
+
+
+def shortest_safe_path_length(world, start: tuple[float, float], goal: tuple[float, float]) -> float:
+    """Length [m] of the shortest path through passable, lava-free cells (grid A*, string-pulled)."""
+    safe = world.passable & (world.floor != Floor.LAVA)
+    weights = np.where(safe, 1.0, np.inf).astype(np.float32)
+    a = tuple(int(v) for v in world.cell_of(start[0], start[1]))
+    b = tuple(int(v) for v in world.cell_of(goal[0], goal[1]))
+    weights[a] = weights[b] = 1.0
+    import pyastar2d
+
+    path = pyastar2d.astar_path(weights, a, b, allow_diagonal=True)
+    if path is None:
+        return math.hypot(goal[0] - start[0], goal[1] - start[1])
+    pts = smooth_path(np.asarray(path, np.int64), weights, PlannerConfig().max_shortcut)
+    return float(np.hypot(*np.diff(pts, axis=0).T).sum() * GRID_RES)
+
+
+def run_unit(unit: Unit) -> dict[str, Any]:
+    """Run one unit unless its result exists; return the result (the executor's ``fn``)."""
+    path = unit.result_path()
+    if path.exists():
+        return json.loads(path.read_text())
+    if unit.task == "segmentation":
+        result = _segmentation(unit)
+    else:
+        result = _episode(unit)
+    write_json_atomic(path, result)
+    return result
+
+
+def _episode(unit: Unit) -> dict[str, Any]:
+    config = unit.config
+    world = generate_map(unit.map_seed)
+    env = Env(world, config.env)
+    seed = episode_seed(config, unit.map_seed, unit.run)
+    navigation = unit.task == "navigation"
+    affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
+    agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
+    obs, info = env.reset(seed=seed)
+    agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
+    scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
+    steps = config.navigation_steps if navigation else config.exploration_steps
+    damage, travelled, bumps, reached_at, damage_at_goal, curve = 0.0, 0.0, 0, None, None, []
+    feedback = Feedback(0.0, False, config.env.health)
+    with contextlib.ExitStack() as stack:
+        recorder = None
+        if config.replays:
+            tmp = stack.enter_context(atomic_path(unit.replay_path()))
+            meta = {"task": unit.task, "agent": unit.agent, "run": unit.run, "seed": seed, "eval": config.to_json()}
+            writer = stack.enter_context(ReplayWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=meta, world=world))
+            recorder = _Recorder(writer, config, (*world.nav_goal, 0.0) if navigation else None, unit.run)
+        for step in range(steps):
+            scorer.integrate(obs.depth, info.true_pose, env.camera)
+            if step % config.coverage_every == 0:
+                curve.append(round(scorer.explored_area(), 3))
+            action = agent.act(obs, feedback if step else None)
+            if recorder is not None:
+                recorder.frame(step, obs, feedback, info, action, agent)
+            prev = info.true_pose
+            obs, feedback, info = env.step(action)
+            travelled += math.hypot(info.true_pose[0] - prev[0], info.true_pose[1] - prev[1])
+            damage += feedback.damage
+            bumps += int(feedback.bump)
+            if recorder is not None:
+                recorder.events(step + 1, feedback)
+            gx, gy = world.nav_goal
+            if navigation and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= config.success_radius:
+                reached_at, damage_at_goal = step + 1, damage
+                break
+            if not navigation and damage >= config.exploration_max_damage:
+                break
+        last = step + 1
+        scorer.integrate(obs.depth, info.true_pose, env.camera)
+        if recorder is not None:
+            recorder.finish(last, obs, feedback, info, agent, "reached" if reached_at is not None else "timeout")
+    result = {
+        "task": unit.task,
+        "agent": unit.agent,
+        "map_seed": unit.map_seed,
+        "run": unit.run,
+        "seed": seed,
+        "split": hazard_split(world),
+        "steps": last,
+        "damage": round(damage, 3),
+        "bumps": bumps,
+        "explored_area": round(scorer.explored_area(), 3),
+        "agent_map_area": round(agent.map.explored_area(), 3),
+        "travelled": round(travelled, 3),
+    }
+    if navigation:
+        result |= {
+            "reached": reached_at is not None,
+            "reached_at": reached_at,
+            "damage_at_goal": None if damage_at_goal is None else round(damage_at_goal, 3),
+            "shortest_path": round(shortest_safe_path_length(world, world.start[:2], world.nav_goal), 3),
+        }
+    else:
+        result["coverage_curve"] = curve
+    return result
+
+
+class _Recorder:
+    """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
+    the cost map at most every ``costmap_every`` steps, the events in between."""
+
+    def __init__(self, writer: ReplayWriter, config: EvalConfig, goal: tuple | None, run: int) -> None:
+        self.writer = writer
+        self.config = config
+        self.writer.begin_walk(run, goal)
+        self._pending: list[WalkEvent] = []
+        self._last_costmap = -(10**9)
+
+    def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
+        if step % self.config.replay_every == 0:
+            self._write(step, obs, feedback, info, action, agent)
+
+    def events(self, step: int, feedback) -> None:
+        if feedback.damage > 0:
+            self._pending.append(WalkEvent(step, "damage", float(feedback.damage)))
+        if feedback.bump:
+            self._pending.append(WalkEvent(step, "bump"))
+
+    def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
+        self._pending.append(WalkEvent(step, kind))
+        self._last_costmap = -(10**9)
+        self._write(step, obs, feedback, info, None, agent)
+
+    def _write(self, step, obs, feedback, info, action, agent: MappingAgent) -> None:
+        costmap = None
+        if step - self._last_costmap >= self.config.costmap_every:
+            self._last_costmap = step
+            grid = agent.map.grid
+            max_cost = 1.0 + self.config.agent.map.hazard_cost
+            costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
+        self.writer.write_nav(path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance)
+        self.writer.write_frame(step, obs, feedback, info, action, self._pending)
+        self._pending = []
+
+
+def _segmentation(unit: Unit) -> dict[str, Any]:
+    from l2m.models.inference import predict, rgbd_from_observation
+
+    config = unit.config
+    world = generate_map(unit.map_seed)
+    env = Env(world, config.env)
+    model = _model(unit.model_path)
+    rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
+    tp = fp = fn = tn = 0
+    for k in range(config.segmentation_frames):
+        obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
+        for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
+            obs, _, info = env.step(int(rng.integers(3)))
+        pred = predict(model, rgbd_from_observation(obs.rgb, obs.depth)) > 0.5  # non-navigable
+        truth = ~info.navigability
+        tp += int((pred & truth).sum())
+        fp += int((pred & ~truth).sum())
+        fn += int((~pred & truth).sum())
+        tn += int((~pred & ~truth).sum())
+    return {
+        "task": "segmentation",
+        "map_seed": unit.map_seed,
+        "split": hazard_split(world),
+        "frames": config.segmentation_frames,
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+        "tn": tn,
+    }
+
+
+def _torch_threads() -> int | None:
+    """torch's thread count if torch is already imported in this process, else None."""
+    torch = sys.modules.get("torch")
+    return None if torch is None else torch.get_num_threads()
+
+
+def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) -> list[Unit]:
+    """Every unit of the evaluation, in a fixed order."""
+    seeds = parse_map_spec(config.maps)
+    units = []
+    base = dict(out_dir=str(out_dir), model_path=model_path, config=config)
+    if "segmentation" in config.tasks:
+        units += [Unit("segmentation", s, **base) for s in seeds]
+    if "navigation" in config.tasks:
+        units += [Unit("navigation", s, agent=a, **base) for a in config.navigation_agents for s in seeds]
+    if "exploration" in config.tasks:
+        units += [
+            Unit("exploration", s, agent=a, run=r, **base)
+            for a in config.exploration_agents
+            for s in seeds
+            for r in range(config.runs)
+        ]
+    return units
+
+
+def evaluate(
+    config: EvalConfig,
+    model_path: str | Path | None,
+    out_dir: str | Path,
+    *,
+    workers: int = 1,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    out = Path(out_dir)
+    if config.needs_model():
+        if model_path is None:
+            raise EvaluateError("these tasks need a model checkpoint (--model)")
+        from l2m.models.inference import read_checkpoint
+
+        read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
+    model = None if model_path is None else str(model_path)
+    units = plan_units(config, model, out)
+    results = []
+    threads = _torch_threads()
+    try:
+        with stage_progress(quiet=quiet) as progress:
+            task = progress.add_task("evaluate", total=len(units), rate="")
+            for unit, result in run_units(run_unit, units, workers):
+                results.append(result)
+                progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
+    finally:
+        if threads is not None:  # units in this process set torch to one thread: give the caller theirs back
+            import torch
+
+            torch.set_num_threads(threads)
+    report = aggregate(results, config)
+    report["model"] = model
+    report["config"] = config.to_json()
+    write_json_atomic(out / "report.json", report)
+    write_plots(report, out)
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text(write_markdown(report))
+    return report

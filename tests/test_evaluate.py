@@ -1,0 +1,131 @@
+"""The evaluation: the fusion is wired (oracle in the real sim), and a tiny end-to-end run that resumes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from mcap.reader import make_reader
+
+from l2m.datasets import nav_topics
+from l2m.models.inference import CHECKPOINT_FORMAT
+from l2m.models.unet import build_model
+from l2m.pipeline.agents import make_agent
+from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, relative_goal
+from l2m.sim.env import Env
+from l2m.sim.rooms import build_room
+from l2m.sim.types import EnvConfig
+
+
+def perfect_mask_oracle(state: dict):
+    """TEST ORACLE: P(non-navigable) read from the latest StepInfo's ground truth, standing in for a
+    perfect model. Only tests may do this; agents never see StepInfo."""
+    return lambda rgbd: (~state["info"].navigability).astype(np.float32)
+
+
+def drive(world, name: str, steps: int = 250) -> tuple[bool, float, int]:
+    env = Env(world, EnvConfig(width=64, height=48, monsters=False))
+    state: dict = {}
+    agent = make_agent(name, affordance=perfect_mask_oracle(state), seed=0)
+    obs, state["info"] = env.reset(seed=0)
+    agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal))
+    feedback, damage, bumps = None, 0.0, 0
+    for _ in range(steps):
+        obs, feedback, state["info"] = env.step(agent.act(obs, feedback))
+        damage += feedback.damage
+        bumps += feedback.bump
+        x, y, _ = state["info"].true_pose
+        if math.hypot(x - world.nav_goal[0], y - world.nav_goal[1]) <= 0.5:
+            return True, damage, bumps
+    return False, damage, bumps
+
+
+def test_geometric_nav_drives_into_lava_the_affordance_agent_avoids():
+    world = build_room(10, 5, start=(1.0, 2.0, 0.0), goal=(9.0, 2.0), lava=[(4.0, 0.0, 5.5, 3.4)])
+    reached, damage, _ = drive(world, "nav")
+    assert reached and damage >= 40.0  # straight through the lava the scanline cannot see
+    reached, damage, _ = drive(world, "nav+affordance")
+    assert reached and damage == 0.0
+
+
+def test_geometric_nav_stalls_at_barrels_the_affordance_agent_goes_around():
+    world = build_room(10, 5, start=(1.0, 2.0, 0.0), goal=(9.0, 2.0), barrels=[(5.0, y) for y in (0.4, 1.1, 1.8, 2.5, 3.2)])
+    reached, _, bumps = drive(world, "nav")
+    assert not reached and bumps >= 10  # barrels are below the centre scanline
+    reached, _, bumps = drive(world, "nav+affordance")
+    assert reached and bumps <= 2
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    torch.manual_seed(0)
+    model = build_model("unet-small")
+    torch.save(
+        {"format": CHECKPOINT_FORMAT, "arch": "unet-small", "input_size": [64, 48], "model": model.state_dict(), "epoch": 0},
+        path,
+    )
+    return path
+
+
+TINY = EvalConfig(
+    maps="1000",
+    runs=1,
+    exploration_agents=("frontier", "frontier+affordance"),
+    navigation_agents=("nav", "nav+affordance"),
+    exploration_steps=25,
+    navigation_steps=25,
+    coverage_every=5,
+    segmentation_frames=2,
+    resolution="64x48",
+    costmap_every=5,
+)
+
+
+def test_tiny_evaluation_writes_report_plots_replays_and_resumes(tmp_path, tiny_checkpoint):
+    report = evaluate(TINY, tiny_checkpoint, tmp_path, quiet=True)
+    for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
+        assert key in report
+    assert report["maps"] == {"dense": [1000], "sparse": []}
+    row = report["exploration"]["dense"]["frontier"]
+    assert row["runs"] == 1 and row["area_mean"] > 0 and len(row["curve"]["mean"]) == 5
+    assert set(report["navigation"]["all"]) == {"nav", "nav+affordance"}
+    assert 0.0 <= report["segmentation"]["all"]["iou"] <= 1.0
+    assert json.loads((tmp_path / "report.json").read_text())["exploration_dense_ratio"] == report["exploration_dense_ratio"]
+    md = (tmp_path / "report.md").read_text()
+    assert "frontier+affordance" in md and "IoU" in md
+    assert (tmp_path / "coverage.png").stat().st_size > 0 and (tmp_path / "success_vs_damage.png").stat().st_size > 0
+
+    replay = tmp_path / "replays" / "exploration" / "frontier+affordance" / "m1000-r00.mcap"
+    with open(replay, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts[nav_topics.AFFORDANCE] == 26 and counts[nav_topics.PATH] == 26  # 25 steps + the final frame
+    assert counts[nav_topics.COSTMAP] == 6 and counts["/camera/rgb"] == 26
+    geometric = tmp_path / "replays" / "exploration" / "frontier" / "m1000-r00.mcap"
+    with open(geometric, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert nav_topics.AFFORDANCE not in {summary.channels[c].topic for c in summary.statistics.channel_message_counts}
+
+    # Resume: a finished episode is skipped; a missing one is run again; the report comes out the same.
+    episodes = sorted((tmp_path / "episodes").rglob("*.json"))
+    kept = {p: p.stat().st_mtime_ns for p in episodes}
+    redo = tmp_path / "episodes" / "navigation" / "nav" / "m1000-r00.json"
+    redo.unlink()
+    before = (tmp_path / "report.json").read_bytes()
+    evaluate(TINY, tiny_checkpoint, tmp_path, quiet=True)
+    assert redo.exists()
+    assert all(p.stat().st_mtime_ns == t for p, t in kept.items() if p != redo)
+    assert (tmp_path / "report.json").read_bytes() == before
+
+
+def test_bad_settings_are_refused_in_one_line(tmp_path):
+    with pytest.raises(EvaluateError, match="unknown agent"):
+        EvalConfig(exploration_agents=("ppo",))
+    with pytest.raises(EvaluateError, match="needs a model|need a model"):
+        evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
+    with pytest.raises(Exception, match="no such checkpoint"):
+        evaluate(EvalConfig(maps="1000"), tmp_path / "missing.pt", tmp_path, quiet=True)
