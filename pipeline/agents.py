@@ -13,6 +13,7 @@ For replays, each agent exposes its map (``map``, ``cost_map``), its current
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -28,6 +29,8 @@ from .mapping import GlobalMap, MapConfig, centre_rows
 from .planning import PlannerConfig, plan_path
 
 Affordance = Callable[[np.ndarray], np.ndarray]  # (H, W, 4) rgbd float32 -> (H, W) P(non-navigable)
+Pose = tuple[float, float, float]  # x, y [m], theta [rad]
+XY = tuple[float, float]  # [m]
 
 AGENT_NAMES: tuple[str, ...] = ("random", "frontier", "frontier+affordance", "nav", "nav-replan1", "nav+affordance")
 
@@ -56,7 +59,7 @@ def rgbd_input(obs: Observation) -> np.ndarray:
     return np.concatenate([rgb, obs.depth.astype(np.float32)[..., None]], axis=-1)
 
 
-class MappingAgent:
+class MappingAgent(abc.ABC):
     """Shared by all agents: the map, the affordance call, and what replays read."""
 
     name = "mapping"
@@ -112,8 +115,9 @@ class MappingAgent:
             self.affordance_map = p
         self.map.integrate(obs.depth, obs.odometry, self.camera, p)
 
+    @abc.abstractmethod
     def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
-        raise NotImplementedError
+        """The action, once this step's observation is in the map."""
 
 
 class RandomAgent(MappingAgent):
@@ -121,18 +125,18 @@ class RandomAgent(MappingAgent):
 
     name = "random"
 
-    def reset(self, camera, start_odometry, goal=None) -> None:
+    def reset(self, camera: PinholeCamera, start_odometry: Pose, goal: XY | None = None) -> None:
         super().reset(camera, start_odometry, goal)
         self._rng = np.random.default_rng(self.seed)
 
-    def _decide(self, obs, feedback) -> int:
+    def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
         return int(self._rng.integers(len(ACTIONS)))
 
 
 class PlanningAgent(MappingAgent):
     """Plans with A* on its map and follows the plan with a :class:`PathFollower`."""
 
-    def reset(self, camera, start_odometry, goal=None) -> None:
+    def reset(self, camera: PinholeCamera, start_odometry: Pose, goal: XY | None = None) -> None:
         super().reset(camera, start_odometry, goal)
         self.follower = PathFollower(self.config.locomotion, seed=self.seed)
 
@@ -180,13 +184,13 @@ class FrontierAgent(PlanningAgent):
 
     name = "frontier"
 
-    def reset(self, camera, start_odometry, goal=None) -> None:
+    def reset(self, camera: PinholeCamera, start_odometry: Pose, goal: XY | None = None) -> None:
         super().reset(camera, start_odometry, goal)
         self.explorer = FrontierExplorer(self.config.frontier, self.config.planner)
         self._goal_cell: tuple[int, int] | None = None
         self._recoveries_at_goal = 0
 
-    def _decide(self, obs, feedback) -> int:
+    def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
         pose = obs.odometry
         self.follower.feel(feedback, self._clearance(obs))
         if self.follower.recovering:
@@ -219,7 +223,7 @@ class NavAgent(PlanningAgent):
 
     name = "nav"
 
-    def reset(self, camera, start_odometry, goal=None) -> None:
+    def reset(self, camera: PinholeCamera, start_odometry: Pose, goal: XY | None = None) -> None:
         if goal is None:
             raise ValueError(f"{self.name}: navigation needs a goal (forward, left) relative to the start")
         super().reset(camera, start_odometry, goal)
@@ -229,7 +233,7 @@ class NavAgent(PlanningAgent):
         self._recoveries_seen = 0
         self._planned = False  # the current path came from A* (not the straight-line fallback)
 
-    def _decide(self, obs, feedback) -> int:
+    def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
         pose = obs.odometry
         self.follower.feel(feedback, self._clearance(obs))
         if math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1]) <= self.config.goal_tolerance:

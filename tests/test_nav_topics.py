@@ -1,0 +1,76 @@
+"""Replays: the /nav/ topics round-trip through an MCAP walk log, and the replay layout shows them."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from l2m.datasets import nav_topics as N
+from l2m.datasets import topics as T
+from l2m.datasets.walk_log import read_walks
+from l2m.sim.camera import PinholeCamera
+from l2m.sim.types import Feedback, Observation, StepInfo
+
+CAM = PinholeCamera(width=32, height=24)
+
+
+def frame(k: int):
+    rng = np.random.default_rng(k)
+    obs = Observation(rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), np.full((24, 32), 3.0, np.float32), (1.0 + k, 2.0, 0.1))
+    info = StepInfo(k, (1.0 + k, 2.0, 0.1), np.ones((24, 32), bool), np.zeros((0, 2), np.float32), "")
+    return obs, info
+
+
+def test_nav_messages_round_trip_and_the_walk_still_reads(tmp_path):
+    path = tmp_path / "replay.mcap"
+    cost = np.ones((20, 30), np.float32)
+    cost[5, 5:25] = np.inf
+    cost[12:15, 10:12] = 21.0
+    known = np.zeros((20, 30), bool)
+    known[3:17, 4:27] = True
+    with N.ReplayWriter(path, camera=CAM, map_seed=7, config={"agent": "nav"}) as log:
+        log.begin_walk(0, (5.0, 2.0, 0.0))
+        for k in range(3):
+            obs, info = frame(k)
+            log.write_nav(
+                path_xy=np.array([[1.0, 2.0], [3.0, 2.5], [5.0, 2.0]]),
+                goal_xy=(5.0, 2.0),
+                costmap=(cost, known, (-1.0, -2.0), 0.25, 41.0) if k == 0 else None,
+                affordance=(obs.rgb, np.full((24, 32), 0.5, np.float32)),
+            )
+            log.write_frame(k, obs, Feedback(0.0, False, 100.0), info, 0 if k < 2 else None)
+    walks = list(read_walks(path))
+    assert len(walks) == 1 and len(walks[0].frames) == 3
+    seen: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for schema, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=list(N.NAV_TOPICS)):
+            assert type(msg).DESCRIPTOR.full_name == schema.name
+            seen.setdefault(channel.topic, []).append(msg)
+    assert {t: len(v) for t, v in seen.items()} == {N.COSTMAP: 1, N.PATH: 3, N.GOAL: 3, N.AFFORDANCE: 3}
+    grid = seen[N.COSTMAP][0]
+    data = np.frombuffer(grid.data, np.uint8).reshape(-1, grid.column_count)
+    assert data.shape == (14, 23)  # cropped to the observed cells
+    assert (grid.pose.position.x, grid.pose.position.y) == (-1.0 + 4 * 0.25, -2.0 + 3 * 0.25)
+    assert (data[2, 1:21] == N.COST_OBSTACLE).all() and data[0, 0] == 1
+    assert 1 < data[12 - 3, 10 - 4] < 254
+    line = seen[N.PATH][0].entities[0].lines[0]
+    assert [(p.x, p.y) for p in line.points] == [(1.0, 2.0), (3.0, 2.5), (5.0, 2.0)]
+    image = seen[N.AFFORDANCE][0]
+    assert (image.width, image.height, image.encoding) == (32, 24, "rgb8")
+
+
+def test_replay_layout_shows_the_nav_topics_and_nothing_unknown():
+    layout = json.loads((Path(N.__file__).parent / "foxglove_replay_layout.json").read_text())
+    referenced = set(re.findall(r'"(/[a-z_/]+)', json.dumps(layout["configById"])))
+    assert referenced <= {spec.topic for spec in T.TOPICS} | set(N.NAV_TOPICS)
+    assert set(N.NAV_TOPICS) <= referenced
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
