@@ -5,11 +5,9 @@
 Work unit = one map and a block of ``walks_per_file`` walks = one MCAP file,
 ``m{map:04d}-w{first:04d}-{last:04d}.mcap``, written under a temporary name and
 renamed when complete. A re-run skips the finished files and redoes the rest.
-Every walk's randomness derives from (seed, map, walk index), and a unit's
-walks run in order in one fresh Env, so a resumed run, or one with more
-workers, writes the same bytes. (Env.reset does not erase all physics history
-yet, so a walk's bytes also depend on the walks before it in its file: change
-``walks_per_file`` and the logs change.) ``DIR/collect.json`` is the stage report.
+Every walk's randomness derives from (seed, map, walk index) and Env.reset
+forgets the previous episode, so a resumed run, or one with more workers, writes
+the same bytes. ``DIR/collect.json`` is the stage report.
 """
 
 from __future__ import annotations
