@@ -71,6 +71,7 @@ def generate_map(seed: int) -> WorldMap:
     _paint_decor(rng, floor, free, rooms)
     _paint_lava(rng, floor, free, rooms, start, dense)
     _clear_lava_near(floor, room_floor, start[:2], radius=1.5)
+    _open_lava_ring(floor, room_floor, passable, start)
     nav_goal = _pick_nav_goal(rng, floor, passable, start)
     monsters = _place_monsters(rng, rooms, passable, floor, start, dense)
     return assemble_world(seed, free, region, floor, blocked, barrels, ledges, start, nav_goal, monsters, rooms, rng)
@@ -377,6 +378,27 @@ def _clear_lava_near(floor, room_floor, point, radius):
     cv2.circle(mask, (_cells(point[0]), _cells(point[1])), _cells(radius), 1, -1)
     clear = (mask > 0) & (floor == Floor.LAVA)
     floor[clear] = room_floor[clear]
+
+
+def _open_lava_ring(floor, room_floor, passable, start, share=0.5):
+    """Lava may crowd the start, never wall it in: remove lava pools, nearest first, until the
+    floor reachable from the start without damage is at least ``share`` of all passable floor."""
+    lava = (floor == Floor.LAVA).astype(np.uint8)
+    n, pools = cv2.connectedComponents(lava, connectivity=8)
+    sy, sx = _cells(start[1]), _cells(start[0])
+    ys, xs = np.nonzero(lava)
+    if n <= 1:
+        return
+    d2 = np.full(n, np.inf)
+    np.minimum.at(d2, pools[ys, xs], (ys - sy) ** 2 + (xs - sx) ** 2)
+    total = int(passable.sum())
+    for pool in np.argsort(d2)[: n - 1]:
+        safe = (passable & (floor != Floor.LAVA)).astype(np.uint8)
+        _, comp = cv2.connectedComponents(safe, connectivity=8)
+        if (comp == comp[sy, sx]).sum() >= share * total:
+            return
+        mask = pools == pool
+        floor[mask] = room_floor[mask]
 
 
 def _coarse(mask: np.ndarray) -> np.ndarray:
