@@ -149,8 +149,9 @@ def label(
         report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
     except (LabelError, OSError) as exc:
         fail(str(exc))
-    for item in report["truncated"]:
-        typer.echo(f"warning: {item['warning']}", err=True)
+    if quiet:  # otherwise the progress display has shown them as they happened
+        for item in report["truncated"]:
+            typer.echo(f"warning: {item['warning']}", err=True)
     quality = ", ".join(f"{k} {report[k]:.3f}" for k in ("precision_navigable", "precision_non_navigable") if report[k] is not None)
     typer.echo(
         f"labelled {report['frames']} frames of {report['walks']} walks into {report['shards']} shards under {out} "
@@ -158,7 +159,7 @@ def label(
         f"navigable {100 * report['fraction_navigable']:.1f}%, non-navigable {100 * report['fraction_non_navigable']:.1f}% of pixels; {quality}"
     )
     if report["failed"]:
-        for item in report["failed"]:
+        for item in report["failed"] if quiet else ():
             typer.echo(f"error: {item['error']}", err=True)
         fail(f"{len(report['failed'])} of {report['logs']} logs failed: {', '.join(item['log'] for item in report['failed'])}")
 
@@ -200,6 +201,26 @@ def evaluate(
         typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
     if seg:
         typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
+    workers: int = typer.Option(2, help="processes for collect, label and evaluate"),
+    quiet: bool = typer.Option(False, help="no progress bars"),
+) -> None:
+    """Run the whole pipeline on small defaults (collect, label, train, evaluate; resumable) and print the headline."""
+    from dataclasses import replace
+
+    from l2m.pipeline.demo import DemoConfig, DemoError, headline_table
+    from l2m.pipeline.demo import demo as run_demo
+
+    try:
+        result = run_demo(replace(DemoConfig(), workers=workers), out, quiet=quiet, say=typer.echo)
+    except (DemoError, ValueError, OSError) as exc:
+        fail(str(exc))
+    typer.echo(f"\nreport: {result['report_md']}\n")
+    typer.echo(headline_table(result["report_md"]))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,82 @@
+"""demo: the whole pipeline on small defaults, start to finish, resumable.
+
+    report = demo(DemoConfig(), "runs/demo")
+
+collect (train maps) -> label -> train ``unet-small`` -> evaluate (test maps), each
+stage writing into its own folder under ``out``: ``logs/``, ``dataset/``,
+``model/``, ``eval/``. Every stage skips what it finished before, so running the
+demo again after an interruption picks up where it stopped. The defaults are
+sized to finish in under 10 minutes on a 2-core laptop; the full protocol of the
+paper is ``cli.py evaluate`` with its own defaults.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from .backproject import LabelConfig
+from .collect import CollectConfig, collect
+from .evaluate import EvalConfig, evaluate
+from .label import label
+from .train import TrainConfig, train
+
+
+class DemoError(RuntimeError):
+    """A stage of the demo failed; the message names the stage and the problem."""
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Small defaults for every stage. Each stage's own config can be swapped in whole."""
+
+    collect: CollectConfig = field(default_factory=lambda: CollectConfig(maps="0-23", walks_per_map=22, walks_per_file=22))
+    label: LabelConfig = field(default_factory=LabelConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=4, resume=True))
+    evaluate: EvalConfig = field(
+        default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
+    )
+    workers: int = 2  # processes for collect, label and evaluate
+
+
+def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=print) -> dict[str, Any]:
+    """Run (or resume) the four stages under ``out_dir``; return the evaluation report plus timings.
+
+    ``say`` receives one line per stage as it finishes (``print`` by default).
+    """
+    out = Path(out_dir)
+    logs, dataset, model, evaluation = out / "logs", out / "dataset", out / "model", out / "eval"
+    seconds: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    collected = collect(replace(config.collect, workers=config.workers), logs, quiet=quiet)
+    seconds["collect"] = time.perf_counter() - t0
+    say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
+
+    t0 = time.perf_counter()
+    labelled = label(config.label, logs, dataset, workers=config.workers, quiet=quiet)
+    seconds["label"] = time.perf_counter() - t0
+    if labelled.get("failed"):
+        raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
+    say(f"label: {labelled['frames']} frames into {dataset} ({seconds['label']:.0f} s)")
+
+    t0 = time.perf_counter()
+    trained = train(replace(config.train, resume=True), dataset, model, quiet=quiet)
+    seconds["train"] = time.perf_counter() - t0
+    say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
+
+    t0 = time.perf_counter()
+    report = evaluate(config.evaluate, model / "best.pt", evaluation, workers=config.workers, quiet=quiet)
+    seconds["evaluate"] = time.perf_counter() - t0
+    say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
+    return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}
+
+
+def headline_table(report_md: str | Path) -> str:
+    """The "Headline" section of a report.md, as printed at the end of the demo."""
+    lines = Path(report_md).read_text().splitlines()
+    start = lines.index("## Headline")
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    return "\n".join(line for line in lines[start + 1 : end] if line.strip())
