@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyastar2d
 
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.nav_topics import ReplayWriter
@@ -195,8 +196,6 @@ def shortest_safe_path_length(world, start: tuple[float, float], goal: tuple[flo
     a = tuple(int(v) for v in world.cell_of(start[0], start[1]))
     b = tuple(int(v) for v in world.cell_of(goal[0], goal[1]))
     weights[a] = weights[b] = 1.0
-    import pyastar2d
-
     path = pyastar2d.astar_path(weights, a, b, allow_diagonal=True)
     if path is None:
         return math.hypot(goal[0] - start[0], goal[1] - start[1])

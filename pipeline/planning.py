@@ -23,8 +23,6 @@ import cv2
 import numpy as np
 import pyastar2d
 
-from .mapping import disk
-
 
 @dataclass(frozen=True)
 class PlannerConfig:
