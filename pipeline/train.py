@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -154,6 +154,40 @@ def flip_batch(batch: dict[str, torch.Tensor], generator: torch.Generator) -> di
     return out
 
 
+def train_epoch(
+    model: RGBDNet,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    batches: Iterable[dict[str, torch.Tensor]],
+    flips: torch.Generator | None,
+    dtype: str,
+    on_step: Callable[[int, float], None],
+) -> tuple[int, float | None]:
+    """One epoch of optimiser steps; returns (frames seen, weighted mean training loss).
+
+    flips: the generator of the random mirroring (None: no augmentation);
+    on_step(frames seen so far, batch loss) is called after every step.
+    """
+    seen, loss_sum, weight_sum = 0, 0.0, 0.0
+    for batch in batches:
+        if flips is not None:
+            batch = flip_batch(batch, flips)
+        x = batch["rgbd"].contiguous(memory_format=torch.channels_last)  # (N, 4, H, W)
+        with autocast(dtype):
+            logits = model(x)  # (N, 1, H, W)
+        batch_loss_sum, batch_weight_sum = masked_bce_terms(logits, batch["label"], batch["weight"])
+        loss = batch_loss_sum / batch_weight_sum.clamp_min(torch.finfo(torch.float32).tiny)  # = masked_bce
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        scheduler.step()
+        seen += x.shape[0]
+        loss_sum += float(batch_loss_sum.detach())
+        weight_sum += float(batch_weight_sum)
+        on_step(seen, loss.item())
+    return seen, (loss_sum / weight_sum if weight_sum > 0 else None)
+
+
 def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str) -> dict[str, Any]:
     """Loss, masked accuracy and IoU on labels, IoU / precision / recall against ground truth."""
     counts = SegmentationCounts()
@@ -271,24 +305,14 @@ def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, 
         for epoch in range(start_epoch, config.epochs):
             train_set.set_epoch(epoch)
             progress.update(task, description=f"train {config.arch} epoch {epoch + 1}/{config.epochs}")
-            epoch_start, seen, loss_sum, weight_sum = time.perf_counter(), 0, 0.0, 0.0
-            for batch in batched(frame_loader(train_set, config.workers), config.batch_size):
-                if config.hflip:
-                    batch = flip_batch(batch, flips)
-                x = batch["rgbd"].contiguous(memory_format=torch.channels_last)  # (N, 4, H, W)
-                with autocast(dtype):
-                    logits = model(x)  # (N, 1, H, W)
-                batch_loss_sum, batch_weight_sum = masked_bce_terms(logits, batch["label"], batch["weight"])
-                loss = batch_loss_sum / batch_weight_sum.clamp_min(torch.finfo(torch.float32).tiny)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                scheduler.step()
-                seen += x.shape[0]
-                loss_sum += float(batch_loss_sum.detach())
-                weight_sum += float(batch_weight_sum)
-                rate = seen / max(time.perf_counter() - epoch_start, 1e-9)
-                progress.update(task, advance=1, rate=f"loss {loss.item():.4f}  {rate:.0f} samples/s")
+            epoch_start = time.perf_counter()
+
+            def on_step(seen: int, loss: float, start: float = epoch_start) -> None:
+                rate = seen / max(time.perf_counter() - start, 1e-9)
+                progress.update(task, advance=1, rate=f"loss {loss:.4f}  {rate:.0f} samples/s")
+
+            batches = batched(frame_loader(train_set, config.workers), config.batch_size)
+            seen, train_loss = train_epoch(model, optimizer, scheduler, batches, flips if config.hflip else None, dtype, on_step)
             train_seconds = time.perf_counter() - epoch_start
             val = validate_model(model, val_set, config, dtype)
             val_loss = math.inf if val["loss"] is None else val["loss"]
@@ -297,7 +321,7 @@ def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, 
             history.append(
                 {
                     "epoch": epoch + 1,
-                    "train_loss": loss_sum / weight_sum if weight_sum > 0 else None,
+                    "train_loss": train_loss,
                     **{f"val_{k}": v for k, v in val.items()},
                     "best": improved,
                     "lr": scheduler.get_last_lr()[0],

@@ -17,7 +17,7 @@ import torch
 from l2m.datasets.manifest import ShardFile, sha256_file, write_manifest
 from l2m.datasets.shards import ShardWriter, shard_name
 from l2m.models import build_model, load_model, masked_bce, read_checkpoint
-from l2m.pipeline.train import TrainConfig, TrainError, train
+from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, train
 from l2m.sim.camera import PinholeCamera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,10 +133,16 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     assert {"optimizer", "scheduler", "rng", "data_order", "normalisation", "config"} <= last.keys()
     best = load_model(tmp_path / "run" / "best.pt")
     assert best.arch == "unet-small"
+    assert min(r["val_loss"] for r in lines) == read_checkpoint(tmp_path / "run" / "best.pt")["metrics"]["val_loss"]
+    evaluated = evaluate_checkpoint(tmp_path / "run" / "best.pt", dataset, maps=report["val_maps"], workers=0)
+    assert evaluated["loss"] == pytest.approx(read_checkpoint(tmp_path / "run" / "best.pt")["metrics"]["val_loss"], rel=1e-4)
     # The normalisation statistics are the training set's, not the defaults.
     assert float(best.input_std[0, 3]) != 1.0
     with pytest.raises(TrainError, match="--resume"):
         train(TrainConfig(**TINY), dataset, tmp_path / "run", quiet=True)
+    again = train(TrainConfig(**TINY, resume=True), dataset, tmp_path / "run", quiet=True)  # nothing left to do
+    assert again["epochs"] == 2 and again["last"] == report["last"]
+    assert state_dicts_equal(read_checkpoint(tmp_path / "run" / "last.pt")["model"], last["model"])
 
 
 def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, tmp_path: Path) -> None:
@@ -165,11 +171,12 @@ def run_cli(dataset: Path, out: Path, *extra: str) -> subprocess.Popen:
 
 
 def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    """Through the command line: SIGKILL after the first epoch's checkpoint, --resume, compare with a run never stopped."""
     data = write_dataset(tmp_path / "dataset", frames_per_map=16)
     whole = run_cli(data, tmp_path / "whole")
     killed = run_cli(data, tmp_path / "killed")
     log = tmp_path / "killed" / "train.json"
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300
     while not (log.exists() and log.read_text().strip()) and killed.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
     killed.send_signal(signal.SIGKILL)
@@ -178,8 +185,12 @@ def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_
     epochs_done = read_checkpoint(tmp_path / "killed" / "last.pt")["epoch"]
     assert 1 <= epochs_done < 4
     resumed = run_cli(data, tmp_path / "killed", "--resume")
-    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
     assert whole.wait(timeout=300) == 0, whole.stderr.read().decode()
+    refused = run_cli(data, tmp_path / "whole", "--resume", "--arch", "unet-resnet18")
+    assert refused.wait(timeout=300) == 2
+    message = refused.stderr.read().decode()
+    assert message.startswith("error: ") and message.count("\n") == 1 and "holds a unet-small model" in message
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
     a, b = read_checkpoint(tmp_path / "whole" / "last.pt"), read_checkpoint(tmp_path / "killed" / "last.pt")
     assert a["epoch"] == b["epoch"] == 4
     assert state_dicts_equal(a["model"], b["model"])
