@@ -83,9 +83,13 @@ def shard_schema(width: int, height: int, K: Sequence[float], label_config: dict
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """Metres (0 or non-finite = no reading) -> uint16 millimetres, little-endian, saturating."""
-    with np.errstate(invalid="ignore"):
-        mm = np.rint(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0) * DEPTH_MM_PER_M)
-    return np.clip(mm, 0, np.iinfo(np.uint16).max).astype("<u2")
+    mm = np.multiply(depth_m, np.float32(DEPTH_MM_PER_M), dtype=np.float32)
+    np.rint(mm, out=mm)
+    np.minimum(mm, np.float32(np.iinfo(np.uint16).max), out=mm)
+    np.maximum(mm, np.float32(0.0), out=mm)  # NaN survives min/max; inf became 65535 above
+    if not np.isfinite(mm).all():
+        mm[~np.isfinite(mm)] = 0.0
+    return mm.astype("<u2")
 
 
 def _binary(rows: np.ndarray) -> pa.BinaryArray:
@@ -163,7 +167,7 @@ class ShardWriter:
         f, h, w = label.shape
         if (h, w) != (self.height, self.width):
             raise ShardError(f"{self.path}: frames are {w}x{h}, the shard is {self.width}x{self.height}")
-        gt = np.asarray(gt_navigability, dtype=bool)
+        gt = np.ascontiguousarray(gt_navigability, dtype=bool)
         pixels, truly_navigable = [label.size, 0, 0], [np.count_nonzero(gt), 0, 0]
         for value in (NAVIGABLE, NON_NAVIGABLE):
             is_value = label == value
@@ -185,7 +189,7 @@ class ShardWriter:
             _binary(np.asarray(weight, dtype="<f4")),
             pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(pose, dtype=np.float64).reshape(-1)), 3),
             pa.array([source_log] * f, pa.string()),
-            _binary(gt.astype(np.uint8)),
+            _binary(gt.view(np.uint8)),
         ]
         self._pending.append(pa.RecordBatch.from_arrays(columns, schema=self.schema))
         self._pending_rows += f
@@ -198,8 +202,8 @@ class ShardWriter:
     def _flush(self, rows: int) -> None:
         table = pa.Table.from_batches(self._pending, schema=self.schema)
         self._writer.write_table(table.slice(0, rows), row_group_size=rows)
-        rest = table.slice(rows)
-        self._pending = rest.combine_chunks().to_batches() if rest.num_rows else []
+        rest = table.slice(rows)  # zero-copy: the remainder stays in its batches
+        self._pending = rest.to_batches()
         self._pending_rows = rest.num_rows
 
     def counts(self) -> dict:

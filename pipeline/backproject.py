@@ -41,7 +41,6 @@ from l2m.sim.camera import PinholeCamera, camera_to_world
 UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
 LABEL_NAMES: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
 
-CELL = 0.05  # m, side of the raster cells that mark where any disc can reach
 FRAMES_PER_CHUNK = 16  # frames lifted at once: bounds the working memory of long walks
 
 
@@ -151,35 +150,6 @@ def _thin(xy: np.ndarray, distance: float) -> np.ndarray:
     return np.asarray(kept, dtype=np.float64).reshape(-1, 2)
 
 
-class _Raster:
-    """A fine raster (``CELL``) marking every cell that some disc can touch, over the discs' bounding box.
-
-    A cell is marked if its centre lies within radius + half a cell diagonal of
-    a disc's centre, so every pixel inside a disc falls on a marked cell: the
-    raster dismisses most pixels of a frame with one lookup and never a
-    labelled one. A margin of unmarked cells surrounds the marked ones, so
-    index 0 is unmarked and stands for "outside".
-    """
-
-    def __init__(self, points: LabelPoints) -> None:
-        r = points.radius
-        self.origin = (points.xy - r[:, None]).min(axis=0) - 2 * CELL  # (2,) world xy of the raster's corner
-        extent = (points.xy + r[:, None]).max(axis=0) + 2 * CELL - self.origin
-        self.nx, self.ny = np.ceil(extent / CELL).astype(int).tolist()
-        rel = points.xy - self.origin
-        c0 = np.floor((rel - r[:, None]) / CELL).astype(np.int64)
-        span = np.floor((rel + r[:, None]) / CELL).astype(np.int64) - c0 + 1  # (P, 2) cells per axis
-        counts = span[:, 0] * span[:, 1]
-        pid = np.repeat(np.arange(len(rel)), counts)  # every cell under every disc's bounding square
-        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-        cx = c0[pid, 0] + local % span[pid, 0]
-        cy = c0[pid, 1] + local // span[pid, 0]
-        gap2 = ((cx + 0.5) * CELL - rel[pid, 0]) ** 2 + ((cy + 0.5) * CELL - rel[pid, 1]) ** 2
-        hit = gap2 <= (r[pid] + CELL * np.sqrt(0.5)) ** 2
-        self.marked = np.zeros(self.nx * self.ny, dtype=bool)
-        self.marked[cy[hit] * self.nx + cx[hit]] = True
-
-
 def unit_rays(camera: PinholeCamera) -> np.ndarray:
     """(H, W, 3) camera-frame points of every pixel centre at a horizontal range of 1 m."""
     return camera.lift_image(np.ones((camera.height, camera.width)))
@@ -208,7 +178,6 @@ def label_frames(
     weights = np.zeros((n, h, w), dtype=np.float32)
     if len(points) == 0 or n == 0:
         return labels, weights
-    raster = _Raster(points)
     # lift is linear in range and camera_to_world is a rigid motion, so a pixel's
     # world point is the camera position plus its range times its unit ray. The
     # floor-plane part of a ray depends only on the column and the heading (base
@@ -219,46 +188,63 @@ def label_frames(
     for start in range(0, n, FRAMES_PER_CHUNK):
         stop = min(n, start + FRAMES_PER_CHUNK)
         chunk = slice(start, stop)
-        _label_chunk(depth[chunk], poses[chunk], camera.mount_height, base, drop, raster, points, config, labels[chunk], weights[chunk])
+        _label_chunk(depth[chunk], poses[chunk], camera.mount_height, base, drop, points, config, labels[chunk], weights[chunk])
     return labels, weights
 
 
-def _label_chunk(depth, poses, mount_height, base, drop, raster, points, config, labels_out, weights_out) -> None:
+def _label_chunk(depth, poses, mount_height, base, drop, points, config, labels_out, weights_out) -> None:
     """Label frames ``depth`` (F, H, W) in place into ``labels_out`` / ``weights_out``.
 
     Dense float32 passes over every pixel are cheap; per-element gathers are not.
-    So the world points and the raster test run over whole images, and only the
-    pixels on marked cells (a few percent) are gathered and compared with every
+    A pixel's floor-plane point lies in a disc exactly when its range falls in
+    the interval where its column's ray crosses that disc, so the few per-ray
+    intervals (F, W, P) dismiss most pixels with two comparisons each. Only the
+    pixels inside some ray's span of discs are gathered and compared with every
     point of the walk, one point at a time.
     """
     d = depth.astype(np.float32, copy=False)
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]  # (F, 1)
-    ux = (c * base[:, 0] - s * base[:, 1]).astype(np.float32)[:, None, :]  # (F, 1, W) floor-plane ray direction
-    uy = (s * base[:, 0] + c * base[:, 1]).astype(np.float32)[:, None, :]
-    o = ((poses[:, :2] - raster.origin) / CELL).astype(np.float32)  # (F, 2) camera position in raster cells
-    with np.errstate(invalid="ignore"):  # NaN or inf depth: fails the tests below and is never gathered
-        gx = o[:, 0, None, None] + d * (ux / np.float32(CELL))  # (F, H, W) raster x of each pixel's point
-        gy = o[:, 1, None, None] + d * (uy / np.float32(CELL))
+    ux = (c * base[:, 0] - s * base[:, 1]).astype(np.float32)  # (F, W) floor-plane ray direction, unit length
+    uy = (s * base[:, 0] + c * base[:, 1]).astype(np.float32)
+    origin = points.xy.mean(axis=0)  # float32 coordinates relative to the walk: sub-micrometre resolution
+    o = (poses[:, :2] - origin).astype(np.float32)  # (F, 2) camera positions
+    q = (points.xy - origin).astype(np.float32)  # (P, 2) disc centres
+    r2 = (points.radius**2).astype(np.float32)
+
+    # Ray x disc: |o + t u - q|^2 <= r^2  <=>  t in [b - h, b + h], b = (q - o).u, h^2 = b^2 - |q - o|^2 + r^2.
+    rx = q[:, None, 0] - o[None, :, 0]  # (P, F)
+    ry = q[:, None, 1] - o[None, :, 1]
+    b = rx[:, :, None] * ux[None] + ry[:, :, None] * uy[None]  # (P, F, W)
+    h2 = b * b - (rx * rx + ry * ry - r2[:, None])[:, :, None]
+    with np.errstate(invalid="ignore"):
+        h = np.sqrt(h2)  # NaN where the ray misses the disc
+    lo = np.fmin.reduce(b - h, axis=0)[:, None, :]  # (F, 1, W) nearest entry over the discs a ray meets (fmin skips NaN)
+    hi = np.fmax.reduce(b + h, axis=0)[:, None, :]  # farthest exit
+    with np.errstate(invalid="ignore"):  # NaN depth or a ray that meets no disc: every comparison is False
         z = np.float32(mount_height) - d * drop  # (F, H, W) height above the floor [m]
-        inside = (d > 0) & (z < config.body_height) & (gx >= 0) & (gy >= 0) & (gx < raster.nx) & (gy < raster.ny)
-        cell = np.where(inside, gy.astype(np.int32) * raster.nx + gx.astype(np.int32), 0)
-    idx = np.flatnonzero(np.take(raster.marked, cell))
+        cand = (d >= lo) & (d <= hi) & (d > 0) & (z < config.body_height)
+    idx = np.flatnonzero(cand)
     if len(idx) == 0:
         return
-    px = np.take(gx, idx) * np.float32(CELL)  # (N,) raster-relative world point [m]
-    py = np.take(gy, idx) * np.float32(CELL)
+    with np.errstate(invalid="ignore"):
+        px = np.take(o[:, 0, None, None] + d * ux[:, None, :], idx)  # (N,) world point, relative to origin [m]
+        py = np.take(o[:, 1, None, None] + d * uy[:, None, :], idx)
     floor = np.abs(np.take(z, idx)) <= config.floor_tolerance
 
-    rel = (points.xy - raster.origin).astype(np.float32)
-    r2 = (points.radius**2).astype(np.float32)
     d2_pose = np.full(len(idx), np.inf, dtype=np.float32)  # nearest traversed pose
     d2_non = np.full(len(idx), np.inf, dtype=np.float32)  # nearest non-navigable point that covers the pixel
-    for (qx, qy), q2, nav in zip(rel, r2, points.navigable):
-        dist2 = (px - qx) ** 2 + (py - qy) ** 2
-        if nav:
-            np.minimum(d2_pose, dist2, out=d2_pose)
-        else:
-            np.minimum(d2_non, np.where(dist2 <= q2, dist2, np.inf), out=d2_non)
+    dist2, dy = np.empty_like(px), np.empty_like(px)
+    outside = np.empty(len(idx), dtype=bool)
+    for (qx, qy), q2, nav in zip(q, r2, points.navigable):
+        np.subtract(px, qx, out=dist2)
+        np.multiply(dist2, dist2, out=dist2)
+        np.subtract(py, qy, out=dy)
+        np.multiply(dy, dy, out=dy)
+        dist2 += dy
+        if not nav:
+            np.greater(dist2, q2, out=outside)
+            dist2[outside] = np.inf  # a hazard point only counts where its disc covers the pixel
+        np.minimum(d2_pose if nav else d2_non, dist2, out=d2_pose if nav else d2_non)
     is_non = np.isfinite(d2_non)
     if config.nearest_decides:
         is_non &= ~floor | (d2_non <= d2_pose)

@@ -31,7 +31,7 @@ import numpy as np
 from l2m.datasets.dataset_card import write_card
 from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
 from l2m.datasets.files import TMP_SUFFIX, atomic_path, write_json_atomic
-from l2m.datasets.manifest import DATA_DIR, SCHEMA_VERSION, ShardFile, sha256_file, write_manifest
+from l2m.datasets.manifest import DATA_DIR, MANIFEST_NAME, SCHEMA_VERSION, ShardFile, sha256_file, write_manifest
 from l2m.datasets.shards import REPORT_NAME, ShardWriter, label_quality, read_counts, shard_name
 from l2m.datasets.walk_log import Walk, read_walks
 from l2m.sim.camera import PinholeCamera
@@ -170,6 +170,8 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
         raise LabelError(f"{out}: the dataset directory must not be the logs directory")
     data = out / DATA_DIR
     data.mkdir(parents=True, exist_ok=True)
+    # Until this run's manifest is written last, the directory is not a finished dataset.
+    (out / MANIFEST_NAME).unlink(missing_ok=True)
     units = [LabelUnit(str(log), str(out / shard_name(log.name)), config.to_dict()) for log in logs]
     removed = _remove_stale(data, {Path(u.shard).name for u in units})
 
@@ -181,15 +183,18 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
             results.append(result)
             frames_done += result["frames"]
             if result["error"]:
-                progress.console.print(f"[red]error[/red] {result['error']}", markup=True, highlight=False)
+                progress.console.print(f"error: {result['error']}", markup=False, highlight=False, soft_wrap=True)
             elif result["truncated"] and not result["skipped"]:
-                progress.console.print(f"[yellow]warning[/yellow] {result['truncated']}", markup=True, highlight=False)
+                progress.console.print(f"warning: {result['truncated']}", markup=False, highlight=False, soft_wrap=True)
             rate = frames_done / max(time.perf_counter() - start, 1e-9)
             progress.update(task, advance=1, rate=f"{rate:,.0f} frames/s")
     seconds = time.perf_counter() - start
 
     results.sort(key=lambda r: r["log"])
     good = _one_camera([r for r in results if r["ok"]], data)
+    for r in results:
+        if r["error"]:  # a shard left by an earlier run of a log that now fails is no longer its label
+            (data / r["shard"]).unlink(missing_ok=True)
     failed = [{"log": r["log"], "error": r["error"]} for r in results if r["error"]]
     report = _report(config, logs_dir, out, good, failed, removed, frames_done, seconds)
     write_json_atomic(out / REPORT_NAME, report)

@@ -1,0 +1,15 @@
+"""Shared builders for the tests."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def walk_logs(tmp_path_factory):
+    """Small collected MCAP walk logs, built once per session: 3 maps x 2 files x 3 walks at 64x48 (~340 frames)."""
+    from l2m.pipeline.collect import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("walk_logs")
+    collect(CollectConfig(maps="0-2", walks_per_map=6, walks_per_file=3, resolution="64x48"), out, quiet=True)
+    return out
