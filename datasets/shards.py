@@ -41,6 +41,9 @@ REPORT_NAME = "label.json"
 ROW_GROUP_ROWS = 256  # frames per Parquet row group: the unit a loader worker reads
 COMPRESSION = "zstd"
 COMPRESSION_LEVEL = 1  # level 3 writes ~4% smaller shards at twice the cost
+# Depth carries 2% sensor noise in its low bits: zstd saves only ~16% of its bytes at
+# ~6x the cost of storing it plain, and the label stage's speed target is tight.
+UNCOMPRESSED_COLUMNS = ("depth",)
 COUNTS_KEY = "l2m.counts"  # file key-value metadata: the shard's rows, walks and pixel counts
 
 UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
@@ -82,13 +85,11 @@ def shard_schema(width: int, height: int, K: Sequence[float], label_config: dict
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres (0 or non-finite = no reading) -> uint16 millimetres, little-endian, saturating."""
+    """Metres (0 or non-finite = no reading) -> uint16 millimetres, little-endian, rounded, saturating."""
     mm = np.multiply(depth_m, np.float32(DEPTH_MM_PER_M), dtype=np.float32)
-    np.rint(mm, out=mm)
-    np.minimum(mm, np.float32(np.iinfo(np.uint16).max), out=mm)
-    np.maximum(mm, np.float32(0.0), out=mm)  # NaN survives min/max; inf became 65535 above
-    if not np.isfinite(mm).all():
-        mm[~np.isfinite(mm)] = 0.0
+    mm += np.float32(0.5)  # round half up by truncation below
+    np.fmax(mm, np.float32(0.0), out=mm)  # fmax also turns NaN into 0
+    np.fmin(mm, np.float32(np.iinfo(np.uint16).max), out=mm)  # and inf into 65535
     return mm.astype("<u2")
 
 
@@ -114,11 +115,14 @@ class ShardWriter:
         self.path = Path(path)
         self.width, self.height = int(width), int(height)
         self.schema = shard_schema(width, height, K, label_config)
+        # Per-column codecs are keyed by Parquet leaf path: the pose list's values are "pose.list.element".
+        leaves = [f"{name}.list.element" if pa.types.is_list(dtype) or pa.types.is_fixed_size_list(dtype) else name for name, dtype, _ in COLUMNS]
+        compressed = [leaf for leaf in leaves if leaf not in UNCOMPRESSED_COLUMNS]
         self._writer = pq.ParquetWriter(
             self.path,
             self.schema,
-            compression=COMPRESSION,
-            compression_level=COMPRESSION_LEVEL,
+            compression={leaf: COMPRESSION if leaf in compressed else "none" for leaf in leaves},
+            compression_level={leaf: COMPRESSION_LEVEL for leaf in compressed},
             use_dictionary=["walk_id", "source_log"],
             write_statistics=_SCALAR_COLUMNS,  # min/max of the blobs would cost time and help no query
         )

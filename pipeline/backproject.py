@@ -32,6 +32,7 @@ agent has (depth, intrinsics, estimated poses, damage and bump feedback).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -42,6 +43,7 @@ UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
 LABEL_NAMES: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
 
 FRAMES_PER_CHUNK = 16  # frames lifted at once: bounds the working memory of long walks
+PAIRS_PER_BLOCK = 1 << 18  # (pixel, point) distances computed at once
 
 
 @dataclass(frozen=True)
@@ -155,6 +157,22 @@ def unit_rays(camera: PinholeCamera) -> np.ndarray:
     return camera.lift_image(np.ones((camera.height, camera.width)))
 
 
+@functools.lru_cache(maxsize=8)
+def _ray_basis(camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
+    """Every pixel's ray, factored: (W, 2) floor-plane direction at heading 0, (H, W) drop per metre of range.
+
+    ``lift`` is linear in range and ``camera_to_world`` is a rigid motion, so a
+    pixel's world point is the camera position plus its range times its unit
+    ray. The floor-plane part of a ray depends only on the column and the
+    heading (``base`` rotated by theta), the height part only on the pixel.
+    """
+    unit = unit_rays(camera)  # (H, W, 3)
+    base = camera_to_world(unit[0], (0.0, 0.0, 0.0), 0.0)[:, :2]
+    drop = unit[..., 1].astype(np.float32)
+    base.flags.writeable = drop.flags.writeable = False
+    return base, drop
+
+
 def label_frames(
     depth: np.ndarray, poses: np.ndarray, camera: PinholeCamera, points: LabelPoints, config: LabelConfig
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -178,13 +196,7 @@ def label_frames(
     weights = np.zeros((n, h, w), dtype=np.float32)
     if len(points) == 0 or n == 0:
         return labels, weights
-    # lift is linear in range and camera_to_world is a rigid motion, so a pixel's
-    # world point is the camera position plus its range times its unit ray. The
-    # floor-plane part of a ray depends only on the column and the heading (base
-    # rotated by theta), the height part only on the pixel (drop).
-    unit = unit_rays(camera)  # (H, W, 3)
-    base = camera_to_world(unit[0], (0.0, 0.0, 0.0), 0.0)[:, :2]  # (W, 2) floor-plane direction at heading 0
-    drop = unit[..., 1].astype(np.float32)  # (H, W) metres below the camera per metre of range
+    base, drop = _ray_basis(camera)
     for start in range(0, n, FRAMES_PER_CHUNK):
         stop = min(n, start + FRAMES_PER_CHUNK)
         chunk = slice(start, stop)
@@ -231,20 +243,19 @@ def _label_chunk(depth, poses, mount_height, base, drop, points, config, labels_
         py = np.take(o[:, 1, None, None] + d * uy[:, None, :], idx)
     floor = np.abs(np.take(z, idx)) <= config.floor_tolerance
 
+    nav = points.navigable
+    q_nav, q_non, r2_non = q[nav], q[~nav], r2[~nav, None]
     d2_pose = np.full(len(idx), np.inf, dtype=np.float32)  # nearest traversed pose
     d2_non = np.full(len(idx), np.inf, dtype=np.float32)  # nearest non-navigable point that covers the pixel
-    dist2, dy = np.empty_like(px), np.empty_like(px)
-    outside = np.empty(len(idx), dtype=bool)
-    for (qx, qy), q2, nav in zip(q, r2, points.navigable):
-        np.subtract(px, qx, out=dist2)
-        np.multiply(dist2, dist2, out=dist2)
-        np.subtract(py, qy, out=dy)
-        np.multiply(dy, dy, out=dy)
-        dist2 += dy
-        if not nav:
-            np.greater(dist2, q2, out=outside)
-            dist2[outside] = np.inf  # a hazard point only counts where its disc covers the pixel
-        np.minimum(d2_pose if nav else d2_non, dist2, out=d2_pose if nav else d2_non)
+    step = max(1, PAIRS_PER_BLOCK // len(q))
+    for start in range(0, len(idx), step):
+        block = slice(start, start + step)
+        if len(q_nav):
+            d2_pose[block] = _square_distances(px[block], py[block], q_nav).min(axis=0)
+        if len(q_non):
+            d2 = _square_distances(px[block], py[block], q_non)
+            d2[d2 > r2_non] = np.inf  # a hazard point only counts where its disc covers the pixel
+            d2_non[block] = d2.min(axis=0)
     is_non = np.isfinite(d2_non)
     if config.nearest_decides:
         is_non &= ~floor | (d2_non <= d2_pose)
@@ -257,6 +268,16 @@ def _label_chunk(depth, poses, mount_height, base, drop, points, config, labels_
     weights[idx[is_non]] = 1.0 / np.sqrt(np.maximum(d2_non[is_non], dmin2))
     labels[idx[is_nav]] = NAVIGABLE
     weights[idx[is_nav]] = 1.0 / np.sqrt(np.maximum(d2_pose[is_nav], dmin2))
+
+
+def _square_distances(px: np.ndarray, py: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(P, N) squared floor-plane distances from N points to P centres (P leading: numpy reduces it fast)."""
+    dx = px[None, :] - q[:, 0, None]
+    dx *= dx
+    dy = py[None, :] - q[:, 1, None]
+    dy *= dy
+    dx += dy
+    return dx
 
 
 def label_walk(
