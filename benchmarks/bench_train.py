@@ -8,13 +8,16 @@ on one (4, H, W) frame, as the planner calls it, fp32, plain and with batch
 norm folded (``load_model(path, fuse=True)``). Each figure is measured after
 a warm-up (a fresh process's first steps are slow), over several short
 windows; the best window is reported (a busy neighbour process should not
-decide it) with the median beside it. Target: >= 200 samples/s for unet-small
-at 96x72.
+decide it) with the median beside it, and the machine's load average: on
+a 2-core machine that other processes keep busy, two OpenMP threads wait on
+each other and every figure collapses, so read the numbers with the load.
+Target: >= 200 samples/s for unet-small at 96x72.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -80,6 +83,7 @@ def bench(arch: str, width: int, height: int, dtype: str) -> dict:
         "batch": BATCH,
         "threads": THREADS,
         "parameters": count_parameters(model),
+        "load_avg_1min": round(os.getloadavg()[0], 2),  # other processes on the cores make two threads wait on each other
     }
 
 
