@@ -110,6 +110,7 @@ def train(
     lr: float = typer.Option(2e-3, help="peak AdamW learning rate (linear warm-up, then cosine decay)"),
     seed: int = typer.Option(0, help="seed of the weights, the data order and the flips"),
     workers: int = typer.Option(1, help="processes decoding shards (0 = in the training process)"),
+    threads: int = typer.Option(0, help="torch compute threads (0 = one per core; 1 is faster when other processes keep the cores busy)"),
     resume: bool = typer.Option(False, "--resume", help="continue OUT/last.pt after a kill; ends with the weights of an uninterrupted run"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
@@ -118,7 +119,7 @@ def train(
     from l2m.pipeline.train import TrainConfig, TrainError
     from l2m.pipeline.train import train as run_train
 
-    config = TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, workers=workers, resume=resume)
+    config = TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, workers=workers, threads=threads, resume=resume)
     try:
         report = run_train(config, dataset, out, quiet=quiet)
     except (TrainError, DatasetError, OSError) as exc:

@@ -54,7 +54,7 @@ from .progress import stage_progress
 
 LAST, BEST, LOG = "last.pt", "best.pt", "train.json"
 # Options that shape the result: a resumed run must use the same ones.
-RUN_DEFINING = ("arch", "epochs", "batch_size", "lr", "weight_decay", "warmup_fraction", "seed", "workers", "val_fraction", "hflip")
+RUN_DEFINING = ("arch", "epochs", "batch_size", "lr", "weight_decay", "warmup_fraction", "seed", "workers", "threads", "val_fraction", "hflip")
 
 
 class TrainError(Exception):
@@ -73,6 +73,7 @@ class TrainConfig:
     warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
     seed: int = 0  # weights, data order and flips all derive from it
     workers: int = 1  # DataLoader processes decoding shards (0 = decode in this process)
+    threads: int = 0  # torch compute threads (0 = torch's default, one per core; 1 is faster on a busy machine)
     val_fraction: float = 0.2  # share of maps (never frames) held out for validation
     hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
     dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
@@ -90,6 +91,8 @@ class TrainConfig:
             problems.append(f"lr must be positive, got {self.lr}")
         if self.workers < 0:
             problems.append(f"workers must be >= 0, got {self.workers}")
+        if self.threads < 0:
+            problems.append(f"threads must be >= 0, got {self.threads}")
         if not 0 < self.val_fraction < 1:
             problems.append(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not 0 <= self.warmup_fraction < 1:
@@ -232,8 +235,17 @@ def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, 
     ``DatasetError`` for a bad dataset) with a one-line message.
     """
     config.validate()
+    threads = torch.get_num_threads()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    try:
+        return _train(config, Path(dataset_dir), Path(out_dir), quiet)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> dict[str, Any]:
     started = time.perf_counter()
-    out = Path(out_dir)
     last_path, best_path, log_path = out / LAST, out / BEST, out / LOG
 
     # Data: split by map, never by frame.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -145,6 +144,14 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     assert state_dicts_equal(read_checkpoint(tmp_path / "run" / "last.pt")["model"], last["model"])
 
 
+def test_bad_options_are_all_named_in_one_message(dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(TrainError, match="epochs must be >= 1, got 0; lr must be positive, got -1") as info:
+        train(TrainConfig(epochs=0, lr=-1), dataset, tmp_path / "run", quiet=True)
+    assert "arch" not in str(info.value) and not (tmp_path / "run").exists()
+    with pytest.raises(TrainError, match="unet-small, unet-resnet18"):
+        train(TrainConfig(arch="vgg"), dataset, tmp_path / "run", quiet=True)
+
+
 def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     train(TrainConfig(**{**TINY, "epochs": 1}), dataset, out, quiet=True)
@@ -165,9 +172,8 @@ def test_other_input_sizes_train(tmp_path: Path) -> None:
 
 
 def run_cli(dataset: Path, out: Path, *extra: str) -> subprocess.Popen:
-    args = ["--dataset", str(dataset), "--out", str(out), "--epochs", "4", "--batch-size", "8", "--lr", "3e-3", "--workers", "1"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", *args, *extra], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    args = ["--dataset", str(dataset), "--out", str(out), "--epochs", "4", "--batch-size", "8", "--lr", "3e-3", "--workers", "1", "--threads", "1"]
+    return subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", *args, *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
 def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
