@@ -50,7 +50,7 @@ happened on the agent's walks into the frames it saw before (the method of
 
 - {report["frames"]} frames ({report["frames_with_labels"]} with at least one labelled pixel), {report["walks"]} walks, {len(report["map_seeds"])} maps
 - splits by map (never by frame): train maps {_seeds(train_maps)}; validation maps {_seeds(val_maps)}
-- {len(files)} Parquet shards (zstd, row groups of {ROW_GROUP_ROWS} frames), one per source MCAP log; `manifest.json` lists each file's rows, bytes and sha256
+- {len(files)} Parquet shards (zstd; the noisy depth column stored plain; row groups of {ROW_GROUP_ROWS} frames), one per source MCAP log; `manifest.json` lists each file's rows, bytes and sha256
 
 ## Label map
 
