@@ -83,21 +83,48 @@ def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a datase
 @app.command()
 def view(
     out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
-    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s): SEED, train, test, A-B or A,B,C"),
+    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
+    dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
+    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
+    frames: int = typer.Option(8, help="frames to picture from a dataset"),
 ) -> None:
-    """Write pictures: a map's top-down view and a first-person walk (RGB | depth | ground truth)."""
-    from l2m.pipeline.view_world import view_map
-    from l2m.sim.maps import MapSpecError, parse_map_spec
+    """Write pictures. --map: top-down map and a first-person walk (RGB | depth | ground truth).
+    --dataset: labelled frames, navigable green, non-navigable red (paper Fig. 3).
+    --model with --dataset: predictions beside labels and ground truth."""
+    from l2m.datasets.errors import DatasetError
 
-    if map_spec is None:
-        fail("say what to view: --map SEED")
+    if map_spec is None and dataset is None:
+        fail("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
+    if model is not None and dataset is None:
+        fail("--model needs --dataset: the frames to predict on")
+    written = []
+    if map_spec is not None:
+        from l2m.pipeline.view_world import view_map
+        from l2m.sim.maps import MapSpecError, parse_map_spec
+
+        try:
+            seeds = parse_map_spec(map_spec)
+        except MapSpecError as exc:
+            fail(str(exc))
+        for seed in seeds:
+            written += view_map(seed, out)
     try:
-        seeds = parse_map_spec(map_spec)
-    except MapSpecError as exc:
+        if model is not None:
+            from l2m.models.inference import ModelError
+            from l2m.pipeline.view_predictions import render_predictions
+
+            try:
+                written += render_predictions(model, dataset, out, n=frames)
+            except ModelError as exc:
+                fail(str(exc))
+        elif dataset is not None:
+            from l2m.pipeline.view_labels import render_label_frames
+
+            written += render_label_frames(dataset, out, n=frames)
+    except (DatasetError, OSError) as exc:
         fail(str(exc))
-    for seed in seeds:
-        for path in view_map(seed, out):
-            typer.echo(f"wrote {path}")
+    for path in written:
+        typer.echo(f"wrote {path}")
 
 
 @app.command()
