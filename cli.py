@@ -136,7 +136,7 @@ def train(
     batch_size: int = typer.Option(32, help="frames per optimiser step"),
     lr: float = typer.Option(2e-3, help="peak AdamW learning rate (linear warm-up, then cosine decay)"),
     seed: int = typer.Option(0, help="seed of the weights, the data order and the flips"),
-    workers: int = typer.Option(1, help="processes decoding shards (0 = in the training process)"),
+    workers: int = typer.Option(0, help="processes decoding shards (0 = in the training process: fastest on 2 cores)"),
     threads: int = typer.Option(0, help="torch compute threads (0 = one per core; 1 is faster when other processes keep the cores busy)"),
     resume: bool = typer.Option(False, "--resume", help="continue OUT/last.pt after a kill; ends with the weights of an uninterrupted run"),
     quiet: bool = typer.Option(False, help="no progress bar"),

@@ -72,7 +72,7 @@ class TrainConfig:
     weight_decay: float = 1e-4  # AdamW decoupled weight decay
     warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
     seed: int = 0  # weights, data order and flips all derive from it
-    workers: int = 1  # DataLoader processes decoding shards (0 = decode in this process)
+    workers: int = 0  # DataLoader processes decoding shards; 0 = in this process (on 2 cores a worker costs the compute threads more than it saves)
     threads: int = 0  # torch compute threads (0 = torch's default, one per core; 1 is faster on a busy machine)
     val_fraction: float = 0.2  # share of maps (never frames) held out for validation
     hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
@@ -377,7 +377,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     }
 
 
-def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 1) -> dict[str, Any]:
+def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 0) -> dict[str, Any]:
     """Segmentation metrics of a checkpoint on a dataset's frames (e.g. one collected on test maps).
 
     maps: which map seeds to use (default: every map of the dataset).
