@@ -203,6 +203,7 @@ def evaluate(
     navigation_steps: int = typer.Option(1000, help="steps per navigation trial"),
     resolution: str = typer.Option("96x72", help="camera image WxH"),
     replays: bool = typer.Option(True, help="write one MCAP replay per episode"),
+    replay_every: int = typer.Option(1, help="log every k-th step to the replays (~11 kB per logged step at 96x72)"),
     workers: int = typer.Option(1, help="processes (one episode per unit)"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
@@ -217,7 +218,7 @@ def evaluate(
     try:
         config = EvalConfig(
             maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
-            navigation_steps=navigation_steps, resolution=resolution, replays=replays,
+            navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every,
         )
         report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
     except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
