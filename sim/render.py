@@ -207,7 +207,8 @@ class Renderer:
             return []
         rel = centres - p
         f, lat = rel @ fwd, rel @ right
-        vis = np.flatnonzero((f > 0.15) & (np.abs(lat) < self._tmax * f + MONSTER_RADIUS) & (f < self.max_depth))
+        # in the view cone, and nearer than the farthest wall in view (anything farther is hidden)
+        vis = np.flatnonzero((f > 0.15) & (np.abs(lat) < self._tmax * f + MONSTER_RADIUS) & (f < min(self.max_depth, float(z_wall.max()) + MONSTER_RADIUS)))
         if len(vis) == 0:
             return []
         n_b = len(self.world.barrels)
