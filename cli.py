@@ -58,73 +58,34 @@ def collect(
 
 
 @app.command()
-def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a dataset directory written by label")) -> None:
-    """Print a log's topics, schemas, message counts, duration, walks and events; or verify and summarise a dataset."""
-    from l2m.datasets.errors import DatasetError
-    from l2m.pipeline.inspect_log import inspect_log
-
-    if path.is_dir():
-        from l2m.pipeline.inspect_dataset import inspect_dataset
-
-        try:
-            typer.echo("\n".join(inspect_dataset(path).lines()))
-        except DatasetError as exc:
-            fail(str(exc))
-        return
-    try:
-        summary = inspect_log(path)
-    except DatasetError as exc:
-        fail(str(exc))
-    if not summary.complete:
-        fail(f"{path}: truncated MCAP ({summary.cut}); readable: {summary.readable()}")
-    typer.echo("\n".join(summary.lines()))
-
-
-@app.command()
-def view(
-    out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
-    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
-    dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
-    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
-    frames: int = typer.Option(8, help="frames to picture from a dataset"),
+def label(
+    logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
+    out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
+    workers: int = typer.Option(1, help="processes (one log per unit)"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
-    """Write pictures. --map: top-down map and a first-person walk (RGB | depth | ground truth).
-    --dataset: labelled frames, navigable green, non-navigable red (paper Fig. 3).
-    --model with --dataset: predictions beside labels and ground truth."""
-    from l2m.datasets.errors import DatasetError
+    """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
+    from l2m.pipeline.backproject import LabelConfig
+    from l2m.pipeline.label import LabelError
+    from l2m.pipeline.label import label as run_label
 
-    if map_spec is None and dataset is None:
-        fail("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
-    if model is not None and dataset is None:
-        fail("--model needs --dataset: the frames to predict on")
-    written = []
-    if map_spec is not None:
-        from l2m.pipeline.view_world import view_map
-        from l2m.sim.maps import MapSpecError, parse_map_spec
-
-        try:
-            seeds = parse_map_spec(map_spec)
-        except MapSpecError as exc:
-            fail(str(exc))
-        for seed in seeds:
-            written += view_map(seed, out)
     try:
-        if model is not None:
-            from l2m.models.inference import ModelError
-            from l2m.pipeline.view_predictions import render_predictions
-
-            try:
-                written += render_predictions(model, dataset, out, n=frames)
-            except ModelError as exc:
-                fail(str(exc))
-        elif dataset is not None:
-            from l2m.pipeline.view_labels import render_label_frames
-
-            written += render_label_frames(dataset, out, n=frames)
-    except (DatasetError, OSError) as exc:
+        report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
+    except (LabelError, OSError) as exc:
         fail(str(exc))
-    for path in written:
-        typer.echo(f"wrote {path}")
+    if quiet:  # otherwise the progress display has shown them as they happened
+        for item in report["truncated"]:
+            typer.echo(f"warning: {item['warning']}", err=True)
+    quality = ", ".join(f"{k} {report[k]:.3f}" for k in ("precision_navigable", "precision_non_navigable") if report[k] is not None)
+    typer.echo(
+        f"labelled {report['frames']} frames of {report['walks']} walks into {report['shards']} shards under {out} "
+        f"({report['shards_skipped']} already there; {report['frames_per_s']:.0f} frames/s); "
+        f"navigable {100 * report['fraction_navigable']:.1f}%, non-navigable {100 * report['fraction_non_navigable']:.1f}% of pixels; {quality}"
+    )
+    if report["failed"]:
+        for item in report["failed"] if quiet else ():
+            typer.echo(f"error: {item['error']}", err=True)
+        fail(f"{len(report['failed'])} of {report['logs']} logs failed: {', '.join(item['log'] for item in report['failed'])}")
 
 
 @app.command()
@@ -159,37 +120,6 @@ def train(
         f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
         f"{report['checkpoint']}"
     )
-
-
-@app.command()
-def label(
-    logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
-    out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
-    workers: int = typer.Option(1, help="processes (one log per unit)"),
-    quiet: bool = typer.Option(False, help="no progress bar"),
-) -> None:
-    """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
-    from l2m.pipeline.backproject import LabelConfig
-    from l2m.pipeline.label import LabelError
-    from l2m.pipeline.label import label as run_label
-
-    try:
-        report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
-    except (LabelError, OSError) as exc:
-        fail(str(exc))
-    if quiet:  # otherwise the progress display has shown them as they happened
-        for item in report["truncated"]:
-            typer.echo(f"warning: {item['warning']}", err=True)
-    quality = ", ".join(f"{k} {report[k]:.3f}" for k in ("precision_navigable", "precision_non_navigable") if report[k] is not None)
-    typer.echo(
-        f"labelled {report['frames']} frames of {report['walks']} walks into {report['shards']} shards under {out} "
-        f"({report['shards_skipped']} already there; {report['frames_per_s']:.0f} frames/s); "
-        f"navigable {100 * report['fraction_navigable']:.1f}%, non-navigable {100 * report['fraction_non_navigable']:.1f}% of pixels; {quality}"
-    )
-    if report["failed"]:
-        for item in report["failed"] if quiet else ():
-            typer.echo(f"error: {item['error']}", err=True)
-        fail(f"{len(report['failed'])} of {report['logs']} logs failed: {', '.join(item['log'] for item in report['failed'])}")
 
 
 @app.command()
@@ -230,6 +160,79 @@ def evaluate(
         typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
     if seg:
         typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command()
+def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a dataset directory written by label")) -> None:
+    """Print a log's topics, schemas, message counts, duration, walks and events; or verify and summarise a dataset."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.pipeline.inspect_log import inspect_log
+
+    if path.is_dir():
+        from l2m.pipeline.inspect_dataset import inspect_dataset
+
+        try:
+            typer.echo("\n".join(inspect_dataset(path).lines()))
+        except DatasetError as exc:
+            fail(str(exc))
+        return
+    try:
+        summary = inspect_log(path)
+    except DatasetError as exc:
+        fail(str(exc))
+    if not summary.complete:
+        fail(f"{path}: truncated MCAP ({summary.cut}); readable: {summary.readable()}")
+    typer.echo("\n".join(summary.lines()))
+
+
+@app.command()
+def view(
+    out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
+    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
+    dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
+    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
+    frames: int = typer.Option(8, help="frames to picture from a dataset"),
+) -> None:
+    """Write pictures of maps, labelled frames or a model's predictions.
+
+    --map: a top-down map and a first-person walk (RGB | depth | ground truth).
+    --dataset: labelled frames, navigable green, non-navigable red (the paper's Fig. 3).
+    --model with --dataset: predictions beside the labels and the ground truth.
+    """
+    from l2m.datasets.errors import DatasetError
+
+    if map_spec is None and dataset is None:
+        fail("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
+    if model is not None and dataset is None:
+        fail("--model needs --dataset: the frames to predict on")
+    written = []
+    if map_spec is not None:
+        from l2m.pipeline.view_world import view_map
+        from l2m.sim.maps import MapSpecError, parse_map_spec
+
+        try:
+            seeds = parse_map_spec(map_spec)
+        except MapSpecError as exc:
+            fail(str(exc))
+        for seed in seeds:
+            written += view_map(seed, out)
+    try:
+        if model is not None:
+            from l2m.models.inference import ModelError
+            from l2m.pipeline.view_predictions import render_predictions
+
+            try:
+                written += render_predictions(model, dataset, out, n=frames)
+            except ModelError as exc:
+                fail(str(exc))
+        elif dataset is not None:
+            from l2m.pipeline.view_labels import render_label_frames
+
+            written += render_label_frames(dataset, out, n=frames)
+    except (DatasetError, OSError) as exc:
+        fail(str(exc))
+    for path in written:
+        typer.echo(f"wrote {path}")
 
 
 @app.command()
