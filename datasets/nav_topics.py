@@ -28,8 +28,6 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from l2m.sim.camera import PinholeCamera
-from l2m.sim.world import WorldMap
 
 from . import topics as T
 from .walk_log import WalkLogWriter
@@ -144,17 +142,9 @@ def affordance_bytes(rgb: np.ndarray, p_nonnav: np.ndarray, t_ns: int) -> bytes:
 class ReplayWriter(WalkLogWriter):
     """A walk log with the /nav/ topics. Call :meth:`write_nav` for a step before its ``write_frame``."""
 
-    def __init__(
-        self,
-        path: str | Path,
-        *,
-        camera: PinholeCamera,
-        map_seed: int,
-        config: dict,
-        world: WorldMap | None = None,
-        flush_every: int = 8,
-    ) -> None:
-        super().__init__(path, camera=camera, map_seed=map_seed, config=config, world=world, flush_every=flush_every)
+    def __init__(self, path: str | Path, **options) -> None:
+        """Same options as :class:`WalkLogWriter`."""
+        super().__init__(path, **options)
         self._channels.update(register_nav_topics(self._writer))
 
     def write_nav(

@@ -499,6 +499,17 @@ class _WalkAssembler:
         return None
 
 
+@contextlib.contextmanager
+def open_stream(path: Path) -> Iterator["LogStream"]:
+    """A :class:`LogStream` over the log at ``path``; :class:`LogError` if it cannot be opened."""
+    try:
+        file = open(path, "rb")
+    except OSError as exc:
+        raise LogError(f"{path}: cannot open ({exc.strerror})") from None
+    with file:
+        yield LogStream(file, path)
+
+
 def read_walks(path: str | Path, *, ground_truth: bool = False) -> Iterator[Walk]:
     """Stream the walks of one log, one :class:`Walk` at a time.
 
@@ -515,12 +526,7 @@ def read_walks(path: str | Path, *, ground_truth: bool = False) -> Iterator[Walk
         missing = [t for t in T.REQUIRED_TOPICS if t not in present]
         if missing:
             raise LogError(f"{path}: not a walk log, it lacks the topics {', '.join(missing)}")
-    try:
-        file = open(path, "rb")
-    except OSError as exc:
-        raise LogError(f"{path}: cannot open ({exc.strerror})") from None
-    with file:
-        stream = LogStream(file, path)
+    with open_stream(path) as stream:
         assembler: _WalkAssembler | None = None
         tick_time, tick = None, {}
         for topic, t_ns, data in stream.messages():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from l2m.datasets import topics as T
 from l2m.datasets.errors import LogError
-from l2m.datasets.walk_log import METADATA_NAME, LogStream
+from l2m.datasets.walk_log import METADATA_NAME, open_stream
 
 
 @dataclass(frozen=True)
@@ -68,12 +68,7 @@ def inspect_log(path: str | Path) -> LogSummary:
     a file that is not MCAP raises :class:`LogError`.
     """
     path = Path(path)
-    try:
-        file = open(path, "rb")
-    except OSError as exc:
-        raise LogError(f"{path}: cannot open ({exc.strerror})") from None
-    with file:
-        stream = LogStream(file, path)
+    with open_stream(path) as stream:
         counts: Counter[str] = Counter()
         events: Counter[str] = Counter()
         first = last = None

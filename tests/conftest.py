@@ -13,3 +13,14 @@ def walk_logs(tmp_path_factory):
     out = tmp_path_factory.mktemp("walk_logs")
     collect(CollectConfig(maps="0-2", walks_per_map=6, walks_per_file=3, resolution="64x48"), out, quiet=True)
     return out
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op torch thread: on a shared 2-core machine two OpenMP threads can wait on each other 100x longer than they compute."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

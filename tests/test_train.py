@@ -22,13 +22,7 @@ from l2m.sim.camera import PinholeCamera
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine two OpenMP threads can wait on each other 100x longer than they compute."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def synthetic_frame(map_seed: int, index: int, width: int, height: int) -> dict[str, np.ndarray]:
