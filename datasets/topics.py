@@ -395,7 +395,9 @@ def _rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
     edges = np.diff(padded, axis=1)
     open_runs: dict[tuple[int, int], int] = {}
     rects = []
-    for iy in range(mask.shape[0]):
+    occupied = mask.any(axis=1)
+    # Only rows with runs, or right after them (where runs close), can change anything.
+    for iy in np.flatnonzero(occupied | np.concatenate([[False], occupied[:-1]])).tolist():
         starts = np.flatnonzero(edges[iy] == 1)
         ends = np.flatnonzero(edges[iy] == -1)
         runs = set(zip(starts.tolist(), ends.tolist()))

@@ -287,25 +287,30 @@ def _place_obstacles(rng, free, clearance, hallway, blocked):
     n_barrels = int(len(candidates) * GRID_RES**2 / 18.0)  # about one per 18 m^2 of open floor
     n_ledges = int(len(candidates) * GRID_RES**2 / 60.0)
     h, w = free.shape
+    reach = _cells(3.5 / 2 + 0.1 + 1.0) + 2  # cells: the largest footprint plus its spacing
+    disc = _disc(1.0)
     for kind in ["ledge"] * n_ledges + ["barrel"] * n_barrels:
         idx = candidates[rng.integers(0, len(candidates))]
         cy, cx = divmod(int(idx), w)
         x, y = (cx + 0.5) * GRID_RES, (cy + 0.5) * GRID_RES
+        # Work in a window around the object: the same pixels as on the whole map, far cheaper.
+        y0, x0 = max(cy - reach, 0), max(cx - reach, 0)
+        win = np.s_[y0 : min(cy + reach, h), x0 : min(cx + reach, w)]
+        footprint = np.zeros(blocked[win].shape, np.uint8)
         if kind == "barrel":
-            footprint = np.zeros_like(free)
-            cv2.circle(footprint.view(np.uint8), (cx, cy), _cells(BARREL_RADIUS), 1, -1)
+            cv2.circle(footprint, (cx - x0, cy - y0), _cells(BARREL_RADIUS), 1, -1)
         else:
             length = rng.uniform(1.5, 3.5)
             if clearance[cy, cx] < length / 2 + 1.0:
                 continue
             horizontal = rng.random() < 0.5
             hx, hy = (length / 2, 0.1) if horizontal else (0.1, length / 2)
-            footprint = np.zeros_like(free)
-            footprint[_cells(y - hy) : _cells(y + hy), _cells(x - hx) : _cells(x + hx)] = True
-        if (footprint & spacing).any():
+            footprint[_cells(y - hy) - y0 : _cells(y + hy) - y0, _cells(x - hx) - x0 : _cells(x + hx) - x0] = 1
+        mask = footprint.astype(bool)
+        if (mask & spacing[win]).any():
             continue
-        blocked |= footprint
-        spacing |= cv2.dilate(footprint.astype(np.uint8), _disc(1.0)).astype(bool)
+        blocked[win] |= mask
+        spacing[win] |= cv2.dilate(footprint, disc).astype(bool)
         if kind == "barrel":
             barrels.append((x, y))
         else:
