@@ -34,7 +34,7 @@ class DemoConfig:
 
     collect: CollectConfig = field(default_factory=lambda: CollectConfig(maps="0-23", walks_per_map=22, walks_per_file=22))
     label: LabelConfig = field(default_factory=LabelConfig)
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=4, resume=True))
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=4))  # always resumed: see demo()
     evaluate: EvalConfig = field(
         default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
     )

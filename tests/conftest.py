@@ -24,3 +24,20 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def write_foreign_mcap():
+    """A function writing a valid MCAP that is not a walk log (one JSON /chatter message) to a path."""
+    from mcap.writer import Writer
+
+    def write(path):
+        with open(path, "wb") as f:
+            writer = Writer(f)
+            writer.start()
+            channel = writer.register_channel("/chatter", "json", writer.register_schema("Chat", "jsonschema", b"{}"))
+            writer.add_message(channel, 1, b"{}", 1)
+            writer.finish()
+        return path
+
+    return write

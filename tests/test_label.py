@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from mcap.writer import Writer
 
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.shards import decode_table, open_dataset
@@ -117,15 +116,6 @@ def test_killed_label_run_resumed_ends_with_the_same_bytes(walk_logs, tmp_path):
     assert (killed / "README.md").read_bytes() == (clean / "README.md").read_bytes()
 
 
-def _foreign_mcap(path: Path) -> None:
-    with open(path, "wb") as f:
-        writer = Writer(f)
-        writer.start()
-        channel = writer.register_channel("/chatter", "json", writer.register_schema("Chat", "jsonschema", b"{}"))
-        writer.add_message(channel, 1, b"{}", 1)
-        writer.finish()
-
-
 def _mismatched_log(path: Path) -> None:
     """A log whose calibration claims another image size than its images have."""
     camera = PinholeCamera(64, 48)
@@ -138,14 +128,14 @@ def _mismatched_log(path: Path) -> None:
         log.write_frame(0, obs, Feedback(0.0, False, 100.0), info, None)
 
 
-def test_bad_logs_fail_alone_with_one_line_errors_and_a_non_zero_exit(walk_logs, tmp_path):
+def test_bad_logs_fail_alone_with_one_line_errors_and_a_non_zero_exit(walk_logs, tmp_path, write_foreign_mcap):
     logs = tmp_path / "logs"
     logs.mkdir()
     good = sorted(walk_logs.glob("*.mcap"))[:2]
     for log in good:
         shutil.copy(log, logs / log.name)
     (logs / "garbage.mcap").write_bytes(b"this is not an MCAP file")
-    _foreign_mcap(logs / "foreign.mcap")
+    write_foreign_mcap(logs / "foreign.mcap")
     _mismatched_log(logs / "mismatch.mcap")
     whole = good[1].read_bytes()
     (logs / "truncated.mcap").write_bytes(whole[: int(0.6 * len(whole))])

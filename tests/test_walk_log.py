@@ -10,7 +10,6 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from l2m.datasets import topics as T
 from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
@@ -223,20 +222,14 @@ def test_an_exception_inside_the_writer_leaves_an_unfinished_file(tmp_path):
         assert list(read_walks(path)) == []
 
 
-def test_garbage_and_foreign_mcap_raise_one_line_errors(tmp_path):
+def test_garbage_and_foreign_mcap_raise_one_line_errors(tmp_path, write_foreign_mcap):
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"this is not an mcap file at all")
     with pytest.raises(LogError, match="garbage.mcap: not an MCAP file") as err:
         list(read_walks(garbage))
     assert "\n" not in str(err.value) and isinstance(err.value, DatasetError)
 
-    foreign = tmp_path / "foreign.mcap"
-    with open(foreign, "wb") as f:
-        writer = Writer(f)
-        writer.start()
-        channel = writer.register_channel("/chatter", "json", writer.register_schema("Chat", "jsonschema", b"{}"))
-        writer.add_message(channel, 1, b"{}", 1)
-        writer.finish()
+    foreign = write_foreign_mcap(tmp_path / "foreign.mcap")
     with pytest.raises(LogError, match="foreign.mcap: not a walk log, it lacks the topics /camera/calibration"):
         list(read_walks(foreign))
 
