@@ -25,11 +25,10 @@ from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.writer import Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-
 from . import topics as T
+from .mcap_writer import ChunkedMcapWriter
 from .walk_log import WalkLogWriter
 
 COSTMAP = "/nav/costmap"
@@ -44,7 +43,7 @@ _PATH_RGBA = (1.0, 0.1, 0.9, 1.0)
 _GOAL_RGBA = (0.1, 0.9, 0.2, 0.8)
 
 
-def register_nav_topics(writer: Writer) -> dict[str, int]:
+def register_nav_topics(writer: ChunkedMcapWriter) -> dict[str, int]:
     """Register the /nav/ schemas and channels on ``writer``; return topic -> channel id."""
     schemas: dict[str, int] = {}
     channels = {}

@@ -29,7 +29,6 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.writer import Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from l2m.sim.camera import PinholeCamera
@@ -45,6 +44,8 @@ from l2m.sim.world import (
     Floor,
     WorldMap,
 )
+
+from .mcap_writer import ChunkedMcapWriter
 
 LOG_EPOCH_NS = 1_700_000_000 * 10**9  # fixed epoch of every log (2023-11-14T22:13:20Z) [ns]
 STEP_NS = 100_000_000  # one step = 0.1 s of simulated time [ns]
@@ -151,7 +152,7 @@ _PROTO_CLASSES = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, S
 _JSON_SCHEMAS = {s["title"]: s for s in (_ACTION_SCHEMA, _FEEDBACK_SCHEMA, _EVENT_SCHEMA)}
 
 
-def register_topics(writer: Writer) -> dict[str, int]:
+def register_topics(writer: ChunkedMcapWriter) -> dict[str, int]:
     """Register every schema and channel of the contract on ``writer``; return topic -> channel id."""
     schema_ids: dict[str, int] = {}
     channels: dict[str, int] = {}

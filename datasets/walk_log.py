@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-import mcap.writer
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -33,7 +32,6 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Metadata, Schema
 from mcap.summary import Summary
-from mcap.writer import CompressionType, Writer
 
 import l2m
 from l2m.sim.camera import PinholeCamera
@@ -42,6 +40,7 @@ from l2m.sim.world import WorldMap
 
 from . import topics as T
 from .errors import LogError, TruncatedLogWarning
+from .mcap_writer import ChunkedMcapWriter
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version
@@ -103,32 +102,6 @@ class Walk:
     source: str
 
 
-class _Zstd1:
-    """What ``mcap.writer`` sees as the ``zstandard`` module while a walk log closes a chunk.
-
-    mcap's Writer compresses every chunk with ``zstandard.compress`` at level 3
-    and offers no way to choose. Walk logs are dominated by noisy 16-bit depth,
-    which level 1 compresses 1.4x faster for ~5 % more bytes (measured on sim
-    frames at 96x72); compression is the largest cost of writing a frame.
-    """
-
-    _compressor = zstandard.ZstdCompressor(level=1)
-
-    @classmethod
-    def compress(cls, data: bytes) -> bytes:
-        return cls._compressor.compress(data)
-
-
-@contextlib.contextmanager
-def _fast_zstd() -> Iterator[None]:
-    original = mcap.writer.zstandard
-    mcap.writer.zstandard = _Zstd1
-    try:
-        yield
-    finally:
-        mcap.writer.zstandard = original
-
-
 class WalkLogWriter:
     """Write one walk log. Use as a context manager; :meth:`finish` is safe to call twice.
 
@@ -157,8 +130,9 @@ class WalkLogWriter:
         self._encoder = T.MessageEncoder(camera)
         self._world = world
         self._file: BinaryIO = open(self.path, "wb")
-        # Chunks are closed by frame count (flush_every) in flush(); the size cap is never reached.
-        self._writer = Writer(self._file, chunk_size=2**40, compression=CompressionType.ZSTD)
+        # zstd level 1: walk logs are dominated by noisy 16-bit depth, which level 1 compresses
+        # 1.4x faster than mcap's level 3 for ~5 % more bytes (sim frames at 96x72).
+        self._writer = ChunkedMcapWriter(self._file, zstd_level=1)
         self._writer.start(profile="", library=LIBRARY)
         self._writer.add_metadata(
             METADATA_NAME,
@@ -244,8 +218,7 @@ class WalkLogWriter:
         if action is None:
             self._walk_id = None
         if action is None or self._unflushed >= self._flush_every:
-            with _fast_zstd():
-                self._writer.flush()
+            self._writer.flush()
             self._unflushed = 0
 
     def finish(self) -> None:
@@ -253,8 +226,7 @@ class WalkLogWriter:
         if self._finished:
             return
         self._writer.add_metadata(COUNTS_NAME, {k: str(v) for k, v in self.counts.items()})
-        with _fast_zstd():
-            self._writer.finish()
+        self._writer.finish()
         self._file.close()
         self._finished = True
 
