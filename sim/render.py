@@ -1,13 +1,14 @@
-"""First-person RGB-D rendering by vectorised ray casting, with per-pixel ground truth.
+"""First-person RGB-D rendering by ray casting, with per-pixel ground truth.
 
-One pass per frame, all numpy, in float32:
+One compiled pass per frame (numba; the first call in a fresh checkout compiles
+it in a few seconds and caches the machine code next to this file):
 
 1. Cull the wall and ledge segments to the view cone (three half-plane tests),
    clip them to a near plane and project their ends to image columns. Along a
-   straight segment, 1/Z is affine in the image column, so each segment's inverse
-   depth at every pixel column is ``A + B * u``: the nearest segment per column is
-   an argmax over a (W, K) table. This is the ray-segment intersection of every
-   column ray, written in the form that needs the fewest array passes.
+   straight segment, 1/Z is affine in the image column, so each segment is
+   rasterised over the columns it spans and the nearest one per column wins.
+   This is the ray-segment intersection of every column ray, in the form with
+   the least arithmetic.
 2. Every pixel row below the horizon sees the floor at ``Z = h / tan(row angle)``
    and every row above sees the ceiling; a pixel shows the wall iff its column's
    wall is nearer than its row's floor/ceiling point (walls run floor to ceiling).
@@ -19,13 +20,16 @@ One pass per frame, all numpy, in float32:
    turned into RGB by one 256-entry table lookup, as Doom's COLORMAP does.
 
 Depth is the horizontal range ``Z * sqrt(1 + tan^2)`` (see ``sim.camera``).
+Why compiled: the same steps as whole-array numpy operations took 0.23 ms a
+frame at 96x72, almost all of it the fixed cost of ~100 small numpy calls; the
+loop takes 0.04 ms.
 """
 
 from __future__ import annotations
 
 import math
 
-import cv2
+import numba
 import numpy as np
 
 from .camera import PinholeCamera
@@ -72,25 +76,21 @@ class Renderer:
         self.world = world
         self.camera = camera
         self.max_depth = float(max_depth)
-        h, w = camera.height, camera.width
-        self._tx = camera.column_tangents()  # (W,)
-        self._u = (np.arange(w) + 0.5).astype(np.float32)  # column centres
+        self._tx = camera.column_tangents().astype(np.float64)  # (W,)
         ty = camera.row_tangents()  # (H,)
-        self._range_scale = np.sqrt(1.0 + self._tx**2).astype(np.float32)  # range = Z * scale
+        self._range_scale = np.sqrt(1.0 + self._tx**2)  # range = Z * scale
         below, above = ty > 1e-6, ty < -1e-6
         with np.errstate(divide="ignore"):
             z_floor = np.where(below, camera.mount_height / np.where(below, ty, 1.0), np.inf)
             z_ceil = np.where(above, (WALL_HEIGHT - camera.mount_height) / np.where(above, -ty, 1.0), np.inf)
         # Floor rows farther than max_depth are left to the walls, which always close the map.
         floor_rows = below & (z_floor <= self.max_depth)
-        self._floor_rows = slice(int(np.argmax(floor_rows)), h) if floor_rows.any() else slice(h, h)
-        self._z_floor_rows = z_floor[self._floor_rows].astype(np.float32)[:, None]  # (F, 1)
-        self._z_plane = np.where(floor_rows, z_floor, np.where(above, z_ceil, np.inf)).astype(np.float32)[:, None]
-        self._row_centres = (np.arange(h) + 0.5).astype(np.float32)[:, None]
-        self._plane_colour = np.full((h, w), CEILING, dtype=np.uint8)
+        self._floor_row0 = int(np.argmax(floor_rows)) if floor_rows.any() else camera.height
+        # Each row's perpendicular depth to the floor (floor rows) or the ceiling (rows above the horizon).
+        self._z_plane = np.where(floor_rows, z_floor, np.where(above, z_ceil, np.inf)).astype(np.float32).astype(np.float64)
 
         # Walls, then ledges, in one table: one pass finds the nearest of each per column.
-        self._segments = np.concatenate([world.walls, world.ledges]).astype(np.float32).reshape(-1, 4)
+        self._segments = np.concatenate([world.walls, world.ledges]).astype(np.float64).reshape(-1, 4)
         self._n_walls = len(world.walls)
         self._seg_colour = world.wall_colour.astype(np.uint8) + WALL
         # Floor rasters padded by the farthest floor point we cast, so lookups need no clamping.
@@ -99,9 +99,11 @@ class Renderer:
         self._floor_colour = np.pad(floor_colours(world.floor), self._pad, constant_values=CEILING).ravel()
         self._nav = np.pad(world.navigable, self._pad, constant_values=False).ravel()
         self._grid_w = world.floor.shape[1] + 2 * self._pad
-        self._lut = np.ascontiguousarray(world.palette.reshape(N_SHADES * N_COLOURS, 3)[self._lut_order()]).reshape(1, 256, 3)
-        self._tmax = float(abs(self._tx).max()) + 1e-3
-        self._shade_scale = (N_SHADES - 1) / SHADE_DISTANCE
+        self._lut = np.ascontiguousarray(world.palette.reshape(N_SHADES * N_COLOURS, 3)[self._lut_order()])  # (256, 3)
+        self._barrels = np.ascontiguousarray(world.barrels, np.float64).reshape(-1, 2)
+        tmax = float(abs(self._tx).max()) + 1e-3  # the view cone's half-width, with a margin
+        shade_scale = (N_SHADES - 1) / SHADE_DISTANCE
+        self._optics = np.array([camera.fx, camera.fy, camera.cx, camera.cy, camera.mount_height, self.max_depth, tmax, shade_scale])
 
     @staticmethod
     def _lut_order() -> np.ndarray:
@@ -116,143 +118,144 @@ class Renderer:
         Returns rgb (H, W, 3) uint8, noiseless range depth (H, W) float32 [m], and
         ground-truth navigability (H, W) bool.
         """
-        cam = self.camera
         px, py, th = pose
-        c, s = math.cos(th), math.sin(th)
-        fwd = np.array([c, s], np.float32)
-        right = np.array([s, -c], np.float32)
-        p = np.array([px, py], np.float32)
+        view = np.array([px, py, math.cos(th), math.sin(th)])
+        return _cast(
+            view, self._segments, self._n_walls, self._seg_colour, self._tx, self._z_plane, self._floor_row0, self._optics,
+            self._pad, self._grid_w, self._floor_colour, self._nav, self._range_scale, self._lut,
+            self._barrels, np.asarray(monsters, np.float64).reshape(-1, 2),
+        )
 
-        # 1. nearest wall and ledge per column
-        with np.errstate(divide="ignore", invalid="ignore"):  # see _nearest_segments
-            z_wall, wall_colour, z_ledge = self._nearest_segments(p, fwd, right)
-        np.minimum(z_wall, self.max_depth * 4, out=z_wall)
 
-        # 2. walls against the floor/ceiling plane of each row
-        zimg = np.minimum(z_wall[None, :], self._z_plane)  # (H, W) perpendicular depth
-        wall_px = z_wall[None, :] < self._z_plane
-        rows = self._floor_rows
-        zf = self._z_floor_rows
-        dx = fwd[0] + self._tx * right[0]  # (W,) column ray directions, unit forward component
-        dy = fwd[1] + self._tx * right[1]
-        gx = ((px + self._pad * GRID_RES + zf * dx[None, :]) * (1.0 / GRID_RES)).astype(np.int32)  # (F, W)
-        gy = ((py + self._pad * GRID_RES + zf * dy[None, :]) * (1.0 / GRID_RES)).astype(np.int32)
-        cell = gy * self._grid_w + gx
-        plane_colour = self._plane_colour.copy()
-        plane_colour[rows] = np.take(self._floor_colour, cell)
-        colour = np.where(wall_px, wall_colour[None, :], plane_colour)
-        nav = np.zeros(zimg.shape, dtype=bool)
-        nav[rows] = np.take(self._nav, cell)
-        nav &= ~wall_px
+@numba.njit(cache=True)
+def _cast(view, segments, n_walls, seg_colour, tx, z_plane, floor_row0, optics, pad, grid_w, floor_colour, nav_raster, range_scale, lut, barrels, monsters):
+    """The whole frame, column by column: see the module docstring for the steps.
 
-        # 3a. low ledges: the nearest ledge face in each column, drawn up to its top edge
-        if np.isfinite(z_ledge).any():
-            top = cam.cy + cam.fy * (cam.mount_height - LEDGE_HEIGHT) / z_ledge
-            ledge_px = (z_ledge[None, :] < zimg) & (self._row_centres >= top[None, :])
-            np.copyto(zimg, z_ledge[None, :], where=ledge_px)
-            colour[ledge_px] = LEDGE
-            nav &= ~ledge_px
+    view: (x, y, cos theta, sin theta) of the camera; optics: fx, fy, cx, cy,
+    mount height, max depth, tan of the half field of view (+ margin), shade scale.
+    """
+    px, py, c, s = view[0], view[1], view[2], view[3]
+    fx, fy, cx, cy, mount, max_depth, tmax, shade_scale = optics[0], optics[1], optics[2], optics[3], optics[4], optics[5], optics[6], optics[7]
+    w, h = tx.shape[0], z_plane.shape[0]
 
-        # 3b. billboards, far to near
-        for obj in self._visible_objects(p, fwd, right, monsters, z_wall):
-            self._draw_billboard(zimg, colour, nav, *obj)
-
-        # 4. one byte per pixel: shade << 5 | colour, then one table lookup
-        depth = zimg * self._range_scale[None, :]
-        np.minimum(depth, self.max_depth, out=depth)
-        shade = (depth * self._shade_scale).astype(np.uint8)
-        np.left_shift(shade, COLOUR_BITS, out=shade)
-        np.bitwise_or(shade, colour, out=shade)
-        rgb = cv2.LUT(cv2.merge((shade, shade, shade)), self._lut)
-        return rgb, depth, nav
-
-    def _nearest_segments(self, p, fwd, right) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per column (W,): perpendicular depth of the nearest wall, its colour, and the
-        depth of the nearest ledge face (inf where a column sees none)."""
-        w = self.camera.width
-        th = self._tmax
-        # (N, 4) -> forward and lateral coordinates of both ends: fa, la, fb, lb
-        rot = np.array([[fwd[0], right[0], 0, 0], [fwd[1], right[1], 0, 0], [0, 0, fwd[0], right[0]], [0, 0, fwd[1], right[1]]], np.float32)
-        ends = (self._segments - np.array([p[0], p[1], p[0], p[1]], np.float32)) @ rot
-        fa, la, fb, lb = ends.T
-        tfa, tfb = th * fa, th * fb
-        outside = ((fa <= NEAR) & (fb <= NEAR)) | ((la > tfa) & (lb > tfb)) | ((la < -tfa) & (lb < -tfb))
-        k = np.flatnonzero(~outside)  # ascending: walls first, then ledges
-        n_walls = int(np.searchsorted(k, self._n_walls))
-        fa, la, fb, lb = ends[k].T
-        # Clip to the near plane: move an end that lies behind it along the segment.
-        ta = np.where(fa < NEAR, (NEAR - fa) / (fb - fa), 0.0)
-        tb = np.where(fb < NEAR, (NEAR - fb) / (fa - fb), 0.0)
-        fa, la, fb, lb = fa + ta * (fb - fa), la + ta * (lb - la), fb + tb * (fa - fb), lb + tb * (la - lb)
-        cam = self.camera
-        ua, ub = cam.cx + cam.fx * la / fa, cam.cx + cam.fx * lb / fb
+    # 1. nearest wall and ledge per column: each segment in the view cone, clipped to the near plane,
+    # covers the columns between its projected ends, where its inverse depth is affine in the column
+    wall_inv = np.zeros(w)
+    wall_seg = np.full(w, -1, np.int64)
+    ledge_inv = np.zeros(w)
+    for k in range(segments.shape[0]):
+        xa, ya = segments[k, 0] - px, segments[k, 1] - py
+        xb, yb = segments[k, 2] - px, segments[k, 3] - py
+        fa, la = xa * c + ya * s, xa * s - ya * c  # forward, lateral (right positive)
+        fb, lb = xb * c + yb * s, xb * s - yb * c
+        if (fa <= NEAR and fb <= NEAR) or (la > tmax * fa and lb > tmax * fb) or (la < -tmax * fa and lb < -tmax * fb):
+            continue
+        if fa < NEAR:
+            t = (NEAR - fa) / (fb - fa)
+            fa, la = NEAR, la + t * (lb - la)
+        elif fb < NEAR:
+            t = (NEAR - fb) / (fa - fb)
+            fb, lb = NEAR, lb + t * (la - lb)
+        ua, ub = cx + fx * la / fa, cx + fx * lb / fb
         ia, ib = 1.0 / fa, 1.0 / fb
         span = ub - ua
-        slope = np.where(np.abs(span) > 1e-6, (ib - ia) / span, 0.0)  # edge-on segments cover no column
-        lo, hi = np.minimum(ua, ub), np.maximum(ua, ub)
-        u = self._u[:, None]
-        inv = (ia - slope * ua)[None, :] + slope[None, :] * u  # (W, K) inverse depth
-        inv = np.where((u >= lo[None, :]) & (u < hi[None, :]), inv, 0.0)  # 0 where the column misses the segment
-        cols = np.arange(w)
-        best = np.argmax(inv[:, :n_walls], axis=1) if n_walls else np.zeros(w, np.int64)
-        z_wall = 1.0 / (inv[cols, best] if n_walls else np.zeros(w, np.float32))  # inf where no wall
-        z_ledge = 1.0 / (inv[:, n_walls:].max(axis=1) if n_walls < len(k) else np.zeros(w, np.float32))
-        return z_wall, self._seg_colour[k[best]] if n_walls else np.full(w, CEILING, np.uint8), z_ledge
+        slope = (ib - ia) / span if abs(span) > 1e-6 else 0.0  # an edge-on segment covers no column
+        # the columns whose centre u = j + 0.5 lies in [min(ua, ub), max(ua, ub))
+        j0 = int(math.ceil(max(min(ua, ub) - 0.5, 0.0)))
+        j1 = int(math.ceil(min(max(ua, ub) - 0.5, w)))
+        for j in range(j0, j1):
+            inv = ia + slope * (j + 0.5 - ua)
+            if k < n_walls:
+                if inv > wall_inv[j]:  # ties go to the first segment
+                    wall_inv[j], wall_seg[j] = inv, k
+            elif inv > ledge_inv[j]:
+                ledge_inv[j] = inv
 
-    def _visible_objects(self, p, fwd, right, monsters, z_wall):
-        """Barrels and monsters in view and not wholly behind walls, far first, as
-        (forward, lateral, radius, height, colour, first column, last column + 1)."""
-        centres = np.concatenate([self.world.barrels, monsters]) if len(monsters) else self.world.barrels
-        if len(centres) == 0:
-            return []
-        rel = centres - p
-        f, lat = rel @ fwd, rel @ right
-        # in the view cone, and nearer than the farthest wall in view (anything farther is hidden)
-        vis = np.flatnonzero((f > 0.15) & (np.abs(lat) < self._tmax * f + MONSTER_RADIUS) & (f < min(self.max_depth, float(z_wall.max()) + MONSTER_RADIUS)))
-        if len(vis) == 0:
-            return []
-        n_b = len(self.world.barrels)
-        f, lat = f[vis], lat[vis]
-        radius = np.where(vis < n_b, BARREL_RADIUS, MONSTER_RADIUS)
-        cam = self.camera
-        zn = np.maximum(f - radius, NEAR)  # each object's nearest surface
-        uc = cam.cx + cam.fx * lat / f
-        half = cam.fx * radius / zn
-        c0 = np.clip(np.floor(uc - half + 0.5), 0, cam.width).astype(np.int64)
-        c1 = np.clip(np.floor(uc + half + 0.5), 0, cam.width).astype(np.int64)
-        cols = np.arange(cam.width)
-        covers = (cols[None, :] >= c0[:, None]) & (cols[None, :] < c1[:, None])  # (K, W)
-        farthest_wall = np.where(covers, z_wall[None, :], 0.0).max(axis=1)
-        drawn = np.flatnonzero(zn < farthest_wall)  # some column of it is in front of the walls
-        out = []
-        for k in drawn[np.argsort(-f[drawn])]:
-            barrel = vis[k] < n_b
-            out.append((float(f[k]), float(lat[k]), float(radius[k]), BARREL_HEIGHT if barrel else MONSTER_HEIGHT, BARREL if barrel else MONSTER, int(c0[k]), int(c1[k])))
-        return out
+    # 2. walls against the floor/ceiling plane of each row; floor pixels look up the floor rasters
+    zimg = np.empty((h, w), np.float32)
+    colour = np.empty((h, w), np.uint8)
+    nav = np.zeros((h, w), np.bool_)
+    z_wall = np.empty(w)
+    wall_colour = np.empty(w, np.uint8)
+    far_wall = 0.0
+    origin = pad * GRID_RES
+    for j in range(w):
+        z_wall[j] = min(1.0 / wall_inv[j], 4.0 * max_depth) if wall_inv[j] > 0.0 else 4.0 * max_depth
+        wall_colour[j] = seg_colour[wall_seg[j]] if wall_seg[j] >= 0 else CEILING
+        far_wall = max(far_wall, z_wall[j])
+        dx, dy = c + tx[j] * s, s - tx[j] * c  # the column's ray, unit forward component
+        for i in range(h):
+            zp = z_plane[i]
+            if z_wall[j] < zp:
+                zimg[i, j], colour[i, j] = z_wall[j], wall_colour[j]
+            elif i >= floor_row0:
+                cell = int((py + origin + zp * dy) * (1.0 / GRID_RES)) * grid_w + int((px + origin + zp * dx) * (1.0 / GRID_RES))
+                zimg[i, j], colour[i, j], nav[i, j] = zp, floor_colour[cell], nav_raster[cell]
+            else:
+                zimg[i, j], colour[i, j] = zp, CEILING
 
-    def _draw_billboard(self, zimg, colour, nav, f, lat, radius, height, body, c0, c1):
-        """An upright cylinder of ``radius`` and ``height`` standing on the floor, seen at
-        forward distance f and lateral offset lat (right positive) from the camera,
-        covering image columns [c0, c1)."""
-        cam = self.camera
+        # 3a. the nearest low ledge face, drawn over what is behind it up to its top edge
+        if ledge_inv[j] > 0.0:
+            z_ledge = 1.0 / ledge_inv[j]
+            top = cy + fy * (mount - LEDGE_HEIGHT) / z_ledge
+            for i in range(h):
+                if i + 0.5 >= top and z_ledge < zimg[i, j]:
+                    zimg[i, j], colour[i, j], nav[i, j] = z_ledge, LEDGE, False
+
+    # 3b. barrels and monsters: upright cylinders in view and not wholly behind walls, painted far to near
+    n_b = barrels.shape[0]
+    n = n_b + monsters.shape[0]
+    obj = np.empty((n, 6))  # forward, lateral, radius, height, first column, last column + 1
+    body = np.empty(n, np.uint8)
+    order_key = np.empty(n)
+    count = 0
+    for q in range(n):
+        ox, oy = (barrels[q, 0], barrels[q, 1]) if q < n_b else (monsters[q - n_b, 0], monsters[q - n_b, 1])
+        rx, ry = ox - px, oy - py
+        f, lat = rx * c + ry * s, rx * s - ry * c
+        if not (f > 0.15 and abs(lat) < tmax * f + MONSTER_RADIUS and f < min(max_depth, far_wall + MONSTER_RADIUS)):
+            continue
+        radius = BARREL_RADIUS if q < n_b else MONSTER_RADIUS
+        zn = max(f - radius, NEAR)  # its nearest surface
+        uc, half = cx + fx * lat / f, fx * radius / zn
+        c0 = int(min(max(math.floor(uc - half + 0.5), 0.0), w))
+        c1 = int(min(max(math.floor(uc + half + 0.5), 0.0), w))
+        behind_walls = True
+        for j in range(c0, c1):
+            if zn < z_wall[j]:
+                behind_walls = False
+        if behind_walls:
+            continue
+        obj[count, 0], obj[count, 1], obj[count, 2] = f, lat, radius
+        obj[count, 3], obj[count, 4], obj[count, 5] = BARREL_HEIGHT if q < n_b else MONSTER_HEIGHT, c0, c1
+        body[count] = BARREL if q < n_b else MONSTER
+        order_key[count] = -f
+        count += 1
+    for q in np.argsort(order_key[:count], kind="mergesort"):
+        f, lat, radius, height = obj[q, 0], obj[q, 1], obj[q, 2], obj[q, 3]
         zn = max(f - radius, NEAR)
-        uc = cam.cx + cam.fx * lat / f
-        half = cam.fx * radius / zn
-        top = cam.cy + cam.fy * (cam.mount_height - height) / zn
-        bottom = cam.cy + cam.fy * cam.mount_height / zn
-        r0, r1 = max(int(math.floor(top + 0.5)), 0), min(int(math.floor(bottom + 0.5)), cam.height)
-        if r0 >= r1:
-            return
-        # Surface depth across the cylinder: nearest in the middle, f at the rims.
-        x = np.clip(((np.arange(c0, c1) + 0.5) - uc) / half, -1.0, 1.0)
-        zc = (f - radius * np.sqrt(1.0 - x * x)).astype(np.float32)  # (C,)
-        block = np.s_[r0:r1, c0:c1]
-        front = zc[None, :] < zimg[block]
-        np.copyto(zimg[block], zc[None, :], where=front)
-        # A band of the second colour: a barrel's hoop, a monster's eyes.
-        band_top, band_bottom = (0.55, 0.7) if body == BARREL else (0.12, 0.22)
-        rel_rows = (np.arange(r0, r1) + 0.5 - top) / max(bottom - top, 1e-3)
-        in_band = (rel_rows >= band_top) & (rel_rows < band_bottom)
-        body_colour = np.where(in_band[:, None], np.uint8(body + 1), np.uint8(body))
-        np.copyto(colour[block], body_colour, where=front)
-        nav[block] &= ~front
+        uc, half = cx + fx * lat / f, fx * radius / zn
+        top, bottom = cy + fy * (mount - height) / zn, cy + fy * mount / zn
+        r0, r1 = max(int(math.floor(top + 0.5)), 0), min(int(math.floor(bottom + 0.5)), h)
+        # a band of the second colour: a barrel's hoop, a monster's eyes
+        band_top, band_bottom = (0.55, 0.7) if body[q] == BARREL else (0.12, 0.22)
+        for j in range(int(obj[q, 4]), int(obj[q, 5])):
+            x = min(max((j + 0.5 - uc) / half, -1.0), 1.0)
+            zc = np.float32(f - radius * math.sqrt(1.0 - x * x))  # nearest in the middle, f at the rims
+            for i in range(r0, r1):
+                if zc < zimg[i, j]:
+                    rel = (i + 0.5 - top) / max(bottom - top, 1e-3)
+                    zimg[i, j], nav[i, j] = zc, False
+                    colour[i, j] = body[q] + 1 if band_top <= rel < band_bottom else body[q]
+
+    # 4. range depth, and one byte per pixel (shade << 5 | colour) looked up in the palette
+    depth = np.empty((h, w), np.float32)
+    rgb = np.empty((h, w, 3), np.uint8)
+    for i in range(h):
+        for j in range(w):
+            d = min(zimg[i, j] * range_scale[j], max_depth)
+            depth[i, j] = d
+            # ranges beyond SHADE_DISTANCE keep the darkest shade (a shade of 8 would wrap to the brightest)
+            byte = min(int(d * shade_scale), N_SHADES - 1) << COLOUR_BITS | colour[i, j]
+            rgb[i, j, 0], rgb[i, j, 1], rgb[i, j, 2] = lut[byte, 0], lut[byte, 1], lut[byte, 2]
+    return rgb, depth, nav

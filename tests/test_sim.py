@@ -82,6 +82,18 @@ def test_centre_scanline_sees_walls_not_barrels():
     assert not info.navigability[barrel].any()
 
 
+def test_far_walls_take_the_darkest_shade():
+    # The far wall is 39 m away, past the 30 m depth cap: every pixel of it has the darkest shade.
+    world = build_room(40, 6, start=(0.5, 3, 0.0))
+    env = Env(world, QUIET)
+    obs, _ = env.reset(seed=0)
+    cam = env.camera
+    far = obs.rgb[cam.scanline_row, cam.width // 2 - 2 : cam.width // 2 + 2]
+    darkest = {tuple(c) for c in world.palette[-1]}
+    assert np.allclose(obs.depth[cam.scanline_row, cam.width // 2], env.config.max_depth)
+    assert all(tuple(px) in darkest for px in far)
+
+
 def _walk_forward(env, steps):
     bumps, damage = [], []
     for _ in range(steps):
