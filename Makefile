@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test demo bench clean
+.PHONY: test demo bench foxglove-check clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,15 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
+
+# Optional, needs Node.js: read logs with the MCAP reader and protobuf decoding the Foxglove app
+# uses, and check what the layouts' panels read. LOGS defaults to a small fresh collect.
+foxglove-check: $(STAMP)
+	cd tests/foxglove && npm ci --no-audit --no-fund --silent
+ifndef LOGS
+	$(PY) cli.py collect --maps 3 --walks-per-map 4 --walks-per-file 4 --out runs/foxglove-check
+endif
+	node tests/foxglove/check_logs.mjs $(or $(LOGS),runs/foxglove-check/*.mcap)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
