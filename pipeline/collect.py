@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -125,6 +126,27 @@ def plan_units(config: CollectConfig, out_dir: str | Path) -> list[CollectUnit]:
     return units
 
 
+_LOG_NAME = re.compile(r"m(\d{4,})-w(\d{4,})-(\d{4,})\.mcap")
+
+
+def _overlapping_logs(units: list[CollectUnit], out_dir: Path) -> list[str]:
+    """Logs in ``out_dir`` that this plan would not write but that hold some of its walks
+    (the same map, another grouping of walks into files)."""
+    planned = {Path(u.path).name for u in units}
+    ranges: dict[int, list[tuple[int, int]]] = {}
+    for u in units:
+        ranges.setdefault(u.map_seed, []).append((u.first_walk, u.first_walk + u.num_walks - 1))
+    overlapping = []
+    for path in sorted(out_dir.glob("*.mcap")):
+        match = _LOG_NAME.fullmatch(path.name)
+        if match is None or path.name in planned:
+            continue
+        map_seed, first, last = (int(g) for g in match.groups())
+        if any(first <= b and a <= last for a, b in ranges.get(map_seed, ())):
+            overlapping.append(path.name)
+    return overlapping
+
+
 def walk_seeds(seed: int, map_seed: int, walk_index: int) -> tuple[int, int]:
     """(env seed, policy seed) of one walk: independent of how walks are grouped into files."""
     env_seed, policy_seed = np.random.SeedSequence([seed, map_seed, walk_index]).generate_state(2)
@@ -206,6 +228,13 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     units = plan_units(config, out_dir)
+    overlapping = _overlapping_logs(units, out_dir)
+    if overlapping:
+        # label reads every log of a directory: these walks would be in the dataset twice
+        raise CollectError(
+            f"{out_dir / overlapping[0]}: holds walks of this run grouped into other files "
+            f"({len(overlapping)} such logs; another --walks-per-file?); use a new output directory or delete them"
+        )
     totals: dict[str, int] = {}
     files_skipped = frames_now = 0
     todo = []

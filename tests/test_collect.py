@@ -59,6 +59,18 @@ def test_collect_writes_walks_that_follow_the_protocol(tmp_path):
         collect(CollectConfig(**(SMALL | {"seed": 1})), tmp_path, quiet=True)
 
 
+def test_walks_grouped_into_other_files_are_refused_other_maps_are_not(tmp_path):
+    collect(CollectConfig(**SMALL), tmp_path, quiet=True)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    # the same walks, grouped four to a file, would put each walk in the dataset twice
+    with pytest.raises(CollectError, match="m0000-w0000-0001.mcap: holds walks of this run grouped into other files"):
+        collect(CollectConfig(**(SMALL | {"walks_per_file": 4})), tmp_path, quiet=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    # more walks of the same grouping, and another map, join the directory
+    report = collect(CollectConfig(**(SMALL | {"maps": "0,1", "walks_per_map": 6})), tmp_path, quiet=True)
+    assert (report["files_skipped"], report["files_written"]) == (2, 4)
+
+
 def test_units_split_maps_into_blocks_of_walks(tmp_path):
     units = plan_units(CollectConfig(maps="3,5", walks_per_map=5, walks_per_file=2), tmp_path)
     assert [(u.map_seed, u.first_walk, u.num_walks, Path(u.path).name) for u in units] == [
