@@ -114,10 +114,9 @@ def bench_episode(name: str, steps: int, model_path: str | None) -> dict:
     affordance = None
     if name.endswith("+affordance"):
         if model_path:
-            from l2m.models.inference import load_model, predict
+            from l2m.pipeline.evaluate import model_affordance
 
-            model = load_model(model_path)
-            affordance = lambda rgbd: predict(model, rgbd)  # noqa: E731
+            affordance = model_affordance(model_path)  # as evaluate runs it: batch norm fused, one torch thread
         else:
             affordance = lambda rgbd: np.zeros(rgbd.shape[:2], np.float32)  # noqa: E731
     agent = make_agent(name, affordance=affordance, seed=0)

@@ -123,12 +123,15 @@ def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | tor
         x = x.unsqueeze(0) if single else x
         if x.dim() != 4 or x.shape[1] != IN_CHANNELS:
             raise ModelError(f"expected a tensor ({IN_CHANNELS}, H, W) or (N, {IN_CHANNELS}, H, W), got {tuple(rgbd.shape)}")
+    # Switching modes walks every module (~1 ms for unet-small): only a model in training mode pays it.
     was_training = model.training
-    model.eval()
+    if was_training:
+        model.eval()
     try:
         with torch.inference_mode():
             prob = torch.sigmoid(model(x.contiguous(memory_format=torch.channels_last))[:, 0])  # (N, H, W)
     finally:
-        model.train(was_training)
+        if was_training:
+            model.train()
     prob = prob[0] if single else prob
     return prob.numpy() if as_numpy else prob

@@ -167,10 +167,10 @@ def _model(path: str):
     if path not in _MODELS:
         import torch  # only where a model is used
 
-        from l2m.models.inference import fuse_batch_norm, load_model
+        from l2m.models.inference import load_model
 
         torch.set_num_threads(1)
-        _MODELS[path] = fuse_batch_norm(load_model(path))
+        _MODELS[path] = load_model(path, fuse=True)
     return _MODELS[path]
 
 
