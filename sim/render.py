@@ -20,9 +20,9 @@ it in a few seconds and caches the machine code next to this file):
    turned into RGB by one 256-entry table lookup, as Doom's COLORMAP does.
 
 Depth is the horizontal range ``Z * sqrt(1 + tan^2)`` (see ``sim.camera``).
-Why compiled: the same steps as whole-array numpy operations took 0.23 ms a
-frame at 96x72, almost all of it the fixed cost of ~100 small numpy calls; the
-loop takes 0.04 ms.
+Why compiled: the same steps as whole-array numpy operations took 0.21 ms a
+frame at 96x72 (map 1, 10 monsters), almost all of it the fixed cost of ~100
+small numpy calls; the compiled loop takes 0.03 ms (both measured in one run).
 """
 
 from __future__ import annotations
