@@ -8,6 +8,8 @@ schedule -> loop -> validation -> checkpoint. After every epoch:
 - ``OUT/best.pt``: the weights with the lowest validation loss so far;
 - ``OUT/train.json``: one JSON line per epoch (rewritten atomically from the
   history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
+  Its timings (``samples_per_s``, ``seconds``) are kept out of the checkpoints,
+  whose bytes then depend on nothing but the inputs.
 
 Determinism: the weights come from ``torch.manual_seed(seed)``; the order of
 frames from ``ShardDataset(seed)`` shuffled per epoch; the flips from one
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
@@ -219,7 +222,35 @@ def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        torch.save(_interned(payload), tmp)
+
+
+def _interned(obj: Any) -> Any:
+    """``obj`` with every string interned. Pickle writes a repeated object as a back-reference,
+    keyed by identity: without this, equal strings loaded from a checkpoint on resume and
+    built fresh by an uninterrupted run would give the same content in different bytes."""
+    if isinstance(obj, str):
+        return sys.intern(obj)
+    if isinstance(obj, dict):
+        return {_interned(k): _interned(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_interned(v) for v in obj)
+    return obj
+
+
+_TIMING_KEYS = ("samples_per_s", "seconds")  # in train.json only: checkpoints keep deterministic bytes
+
+
+def _without_timings(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in record.items() if k not in _TIMING_KEYS}
+
+
+def _logged_timings(path: Path) -> dict[int, dict[str, Any]]:
+    """Epoch -> the timing fields of an existing ``train.json`` (empty if there is none)."""
+    if not path.is_file():
+        return {}
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {r["epoch"]: {k: r[k] for k in _TIMING_KEYS if k in r} for r in records}
 
 
 def write_log(path: Path, history: list[dict[str, Any]]) -> None:
@@ -295,7 +326,8 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
         scheduler.load_state_dict(ckpt["scheduler"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         flips.set_state(ckpt["rng"]["flips"])
-        history = list(ckpt["history"])
+        timings = _logged_timings(log_path)
+        history = [record | timings.get(record["epoch"], {}) for record in ckpt["history"]]
         best_loss = float(ckpt["best_val_loss"])
         start_epoch = int(ckpt["data_order"]["next_epoch"])
         write_log(log_path, history)
@@ -342,7 +374,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
                     "seconds": time.perf_counter() - epoch_start,
                 }
             )
-            weights = {**core, "model": model.state_dict(), "epoch": epoch + 1, "metrics": history[-1]}
+            weights = {**core, "model": model.state_dict(), "epoch": epoch + 1, "metrics": _without_timings(history[-1])}
             if improved:
                 save_checkpoint(best_path, weights)
             save_checkpoint(
@@ -354,7 +386,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
                     "rng": {"torch": torch.get_rng_state(), "flips": flips.get_state()},
                     "data_order": {"seed": config.seed, "next_epoch": epoch + 1},
                     "best_val_loss": best_loss,
-                    "history": history,
+                    "history": [_without_timings(r) for r in history],
                 },
             )
             write_log(log_path, history)

@@ -195,8 +195,11 @@ def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_
     assert a["epoch"] == b["epoch"] == 4
     assert state_dicts_equal(a["model"], b["model"])
     assert [r["val_loss"] for r in a["history"]] == [r["val_loss"] for r in b["history"]]
-    lines = (tmp_path / "killed" / "train.json").read_text().splitlines()
-    assert [json.loads(line)["epoch"] for line in lines] == [1, 2, 3, 4]
+    for name in ("last.pt", "best.pt"):  # timings live in train.json only: the checkpoints are the same bytes
+        assert (tmp_path / "whole" / name).read_bytes() == (tmp_path / "killed" / name).read_bytes(), name
+    lines = [json.loads(line) for line in (tmp_path / "killed" / "train.json").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [1, 2, 3, 4]
+    assert all(r["seconds"] > 0 for r in lines)  # the epochs before the kill keep their timings
 
 
 def test_render_predictions_writes_one_png_per_held_out_frame(dataset: Path, tmp_path: Path) -> None:
