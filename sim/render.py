@@ -86,7 +86,8 @@ class Renderer:
         # Floor rows farther than max_depth are left to the walls, which always close the map.
         floor_rows = below & (z_floor <= self.max_depth)
         self._floor_row0 = int(np.argmax(floor_rows)) if floor_rows.any() else camera.height
-        # Each row's perpendicular depth to the floor (floor rows) or the ceiling (rows above the horizon).
+        # Each row's perpendicular depth to the floor (floor rows) or the ceiling (rows above the horizon),
+        # rounded to float32 as the depth image stores it, so a floor pixel's depth and its raster cell agree.
         self._z_plane = np.where(floor_rows, z_floor, np.where(above, z_ceil, np.inf)).astype(np.float32).astype(np.float64)
 
         # Walls, then ledges, in one table: one pass finds the nearest of each per column.
