@@ -4,7 +4,9 @@
 
 Runs the collect stage in this process (workers=1, one core) on two training
 maps into a fresh temporary directory, best of a few repeats so a busy
-neighbour does not decide it. For reading the number off, it also times the
+neighbour does not decide it. Every repeat generates its maps again, as a real
+run does once per map; what a process pays once (imports, loading the compiled
+renderer, about 0.4 s) is left out, as a long run amortises it. For reading the number off, it also times the
 bare ``env.step`` and ``env.reset`` on the same map: ``reset_share`` is the
 fraction of collect's time spent in the walks' resets (one per walk, walks are
 short). Target (DESIGN.md §11): >= 1,500 frames/s per core at 96x72. Prints one
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from l2m.pipeline import collect as collect_stage
 from l2m.pipeline.collect import CollectConfig, collect
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
@@ -53,6 +56,7 @@ def main() -> None:
     config = CollectConfig(maps="0-1", walks_per_map=args.walks, walks_per_file=args.walks, resolution=args.resolution)
     best = None
     for _ in range(REPEATS):
+        collect_stage._map.cache_clear()  # collect keeps a process's recent maps: generate them again
         with tempfile.TemporaryDirectory() as tmp:
             report = collect(config, tmp, quiet=True)
             size = sum(p.stat().st_size for p in Path(tmp).glob("*.mcap"))
