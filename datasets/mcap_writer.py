@@ -51,6 +51,13 @@ _CHUNK_FIELDS = _CHUNK_HEADER.size - 9
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")
 
 
+def _serialised(record) -> bytes:
+    """One mcap record (``mcap.records``) as bytes, by mcap's own serialiser."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
 class ChunkedMcapWriter:
     """Write one MCAP file to ``stream`` (opened for binary writing at offset 0), zstd-compressed chunks.
 
@@ -85,16 +92,12 @@ class ChunkedMcapWriter:
 
     def _write_record(self, record) -> int:
         """Serialise one mcap record straight to the stream; returns its length."""
-        builder = RecordBuilder()
-        record.write(builder)
-        data = builder.end()
+        data = _serialised(record)
         self._write(data)
         return len(data)
 
     def _add_to_chunk(self, record) -> None:
-        builder = RecordBuilder()
-        record.write(builder)
-        data = builder.end()
+        data = _serialised(record)
         self._chunk.append(data)
         self._chunk_size += len(data)
 
