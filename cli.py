@@ -65,9 +65,9 @@ def label(
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
-    from l2m.pipeline.backproject import LabelConfig
     from l2m.pipeline.label import LabelError
     from l2m.pipeline.label import label as run_label
+    from l2m.pipeline.labels.backproject import LabelConfig
 
     try:
         report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
@@ -166,10 +166,10 @@ def evaluate(
 def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a dataset directory written by label")) -> None:
     """Print a log's topics, schemas, message counts, duration, walks and events; or verify and summarise a dataset."""
     from l2m.datasets.errors import DatasetError
-    from l2m.pipeline.inspect_log import inspect_log
+    from l2m.pipeline.views.inspect_log import inspect_log
 
     if path.is_dir():
-        from l2m.pipeline.inspect_dataset import inspect_dataset
+        from l2m.pipeline.views.inspect_dataset import inspect_dataset
 
         try:
             typer.echo("\n".join(inspect_dataset(path).lines()))
@@ -207,7 +207,7 @@ def view(
         fail("--model needs --dataset: the frames to predict on")
     written = []
     if map_spec is not None:
-        from l2m.pipeline.view_world import view_map
+        from l2m.pipeline.views.world_map import view_map
         from l2m.sim.maps import MapSpecError, parse_map_spec
 
         try:
@@ -219,14 +219,14 @@ def view(
     try:
         if model is not None:
             from l2m.models.inference import ModelError
-            from l2m.pipeline.view_predictions import render_predictions
+            from l2m.pipeline.views.predictions import render_predictions
 
             try:
                 written += render_predictions(model, dataset, out, n=frames)
             except ModelError as exc:
                 fail(str(exc))
         elif dataset is not None:
-            from l2m.pipeline.view_labels import render_label_frames
+            from l2m.pipeline.views.label_frames import render_label_frames
 
             written += render_label_frames(dataset, out, n=frames)
     except (DatasetError, OSError) as exc:

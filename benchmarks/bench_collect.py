@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from l2m.pipeline import collect as collect_stage
 from l2m.pipeline.collect import CollectConfig, collect
 from l2m.sim.camera import PinholeCamera

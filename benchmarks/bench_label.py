@@ -39,8 +39,8 @@ def logs_for(walks: int, resolution: str) -> Path:
 
 def run_once(logs: Path) -> dict:
     """Label ``logs`` in this process; the caller runs this in a fresh interpreter."""
-    from l2m.pipeline.backproject import LabelConfig
     from l2m.pipeline.label import label
+    from l2m.pipeline.labels.backproject import LabelConfig
 
     best = None
     for _ in range(REPEATS):

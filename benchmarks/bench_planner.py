@@ -24,11 +24,10 @@ import json
 import time
 
 import numpy as np
-
-from l2m.pipeline.agents import make_agent
-from l2m.pipeline.frontier import FrontierExplorer
-from l2m.pipeline.mapping import GlobalMap, MapConfig
-from l2m.pipeline.planning import PlannerConfig, inflate, plan_path
+from l2m.pipeline.nav.agents import make_agent
+from l2m.pipeline.nav.frontier import FrontierExplorer
+from l2m.pipeline.nav.mapping import GlobalMap, MapConfig
+from l2m.pipeline.nav.planning import PlannerConfig, inflate, plan_path
 
 CELL = 0.125
 

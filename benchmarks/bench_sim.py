@@ -10,7 +10,6 @@ import json
 import time
 
 import numpy as np
-
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
 from l2m.sim.types import EnvConfig

@@ -23,8 +23,15 @@ import time
 from collections.abc import Callable
 
 import torch
-
-from l2m.models import autocast, build_model, count_parameters, fuse_batch_norm, masked_bce, predict, resolve_dtype
+from l2m.models import (
+    autocast,
+    build_model,
+    count_parameters,
+    fuse_batch_norm,
+    masked_bce,
+    predict,
+    resolve_dtype,
+)
 
 THREADS = 2
 BATCH = 32  # the train stage's default batch size

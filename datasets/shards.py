@@ -28,7 +28,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import ShardError
-from .manifest import DATA_DIR, SCHEMA_VERSION, DatasetInfo, ShardFile, open_dataset, split_maps
+from .manifest import (
+    DATA_DIR,
+    SCHEMA_VERSION,
+    DatasetInfo,
+    ShardFile,
+    open_dataset,
+    split_maps,
+)
 
 __all__ = [
     "COLUMNS", "DATA_DIR", "LABEL_MAP", "SCHEMA_VERSION", "DatasetInfo", "ShardFile", "ShardWriter",

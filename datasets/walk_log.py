@@ -12,37 +12,27 @@ up to its cut. :class:`LogStream` is the record layer underneath, shared with
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
-import struct
 import warnings
-import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
-import zstandard
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Metadata, Schema
-from mcap.summary import Summary
-
-import l2m
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import Feedback, Observation, StepInfo
 from l2m.sim.world import WorldMap
 
+import l2m
+
 from . import topics as T
 from .errors import LogError, TruncatedLogWarning
-from .mcap_writer import ChunkedMcapWriter
+from .mcap import codec, scene
+from .mcap.reader import LogStream, open_stream, read_summary
+from .mcap.writer import ChunkedMcapWriter
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version
 COUNTS_NAME = "l2m.counts"  # written at finish: walks, frames, and event counts
 LIBRARY = f"l2m/{l2m.__version__}"
@@ -127,7 +117,7 @@ class WalkLogWriter:
         self.path = Path(path)
         self.map_seed = map_seed
         self._flush_every = flush_every
-        self._encoder = T.MessageEncoder(camera)
+        self._encoder = codec.MessageEncoder(camera)
         self._world = world
         self._file: BinaryIO = open(self.path, "wb")
         # zstd level 1: walk logs are dominated by noisy 16-bit depth, which level 1 compresses
@@ -138,7 +128,7 @@ class WalkLogWriter:
             METADATA_NAME,
             {"map_seed": str(map_seed), "config": json.dumps(config, sort_keys=True), "code_version": l2m.__version__},
         )
-        self._channels = T.register_topics(self._writer)
+        self._channels = codec.register_topics(self._writer)
         self._tick = 0
         self._unflushed = 0
         self._walk_id: str | None = None
@@ -171,7 +161,7 @@ class WalkLogWriter:
         self._add(T.CALIBRATION, t, self._encoder.calibration(t))
         if self._world is not None and self.counts["walks"] == 0:
             # Once per file: 50-100 kB of primitives; a Foxglove seek backfills the latest message per topic.
-            self._add(T.SCENE, t, T.StaticScene(self._world).encode(t))
+            self._add(T.SCENE, t, scene.StaticScene(self._world).encode(t))
         if goal is not None:
             self._add(T.GOAL, t, self._encoder.pose(goal, t))
         self._event(t, WalkEvent(0, "start"))
@@ -180,7 +170,7 @@ class WalkLogWriter:
 
     def _event(self, t_ns: int, event: WalkEvent) -> None:
         msg = {"walk_id": self._walk_id, "walk_index": self._walk_index, "step": event.step, "kind": event.kind, "damage": event.damage}
-        self._add(T.EVENTS, t_ns, T.encode_json(msg))
+        self._add(T.EVENTS, t_ns, codec.encode_json(msg))
 
     def write_frame(
         self,
@@ -205,9 +195,9 @@ class WalkLogWriter:
         self._add(T.NAVIGABILITY, t, enc.navigability(info.navigability, t))
         self._add(T.TF, t, enc.transforms(obs.odometry, info.true_pose, t))
         self._add(T.ODOMETRY, t, enc.pose(obs.odometry, t))
-        self._add(T.FEEDBACK, t, T.feedback_json(self._walk_id, step, feedback.damage, feedback.bump, feedback.health))
+        self._add(T.FEEDBACK, t, codec.feedback_json(self._walk_id, step, feedback.damage, feedback.bump, feedback.health))
         if action is not None:
-            self._add(T.ACTION, t, T.action_json(self._walk_id, step, action))
+            self._add(T.ACTION, t, codec.action_json(self._walk_id, step, action))
         self._add(T.MONSTERS, t, enc.monsters(info.monsters, t))
         for event in events:
             self._event(t, event)
@@ -231,138 +221,8 @@ class WalkLogWriter:
         self._finished = True
 
 
-# Reading
-
-
-class LogStream:
-    """The records of one log in file order, stopping quietly where a truncated or damaged file ends.
-
-    Iterate :meth:`messages` for ``(topic, log_time_ns, data)``; meanwhile
-    ``channels`` (id -> Channel), ``schemas`` (id -> Schema) and ``metadata``
-    (name -> dict) fill in as their records go by. After the iteration,
-    ``complete`` says whether the footer was reached, and ``cut`` describes where
-    and why reading stopped otherwise.
-    """
-
-    def __init__(self, file: BinaryIO, path: Path) -> None:
-        self.path = path
-        self._file = file
-        self.size = file.seek(0, io.SEEK_END)
-        file.seek(0)
-        if file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise LogError(f"{path}: not an MCAP file (bad magic bytes)")
-        file.seek(0)
-        self.channels: dict[int, Channel] = {}
-        self.schemas: dict[int, Schema] = {}
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.complete = False
-        self.cut = ""
-
-    def messages(self) -> Iterator[tuple[str, int, bytes]]:
-        """``(topic, log_time_ns, data)`` of every message, in file order."""
-        f = self._file
-        f.seek(len(MCAP_MAGIC))
-        try:
-            while True:
-                header = f.read(_RECORD_HEADER.size)
-                if len(header) < _RECORD_HEADER.size:
-                    raise EOFError("end of file inside a record header" if header else "end of file")
-                opcode, length = _RECORD_HEADER.unpack(header)
-                if length > self.size - f.tell():
-                    raise EOFError(f"the file ends inside a record of {length} bytes")
-                if opcode in _SKIPPED_OPCODES:
-                    f.seek(length, io.SEEK_CUR)
-                    continue
-                body = f.read(length)
-                if opcode == Opcode.CHUNK:
-                    yield from self._chunk_messages(body)
-                elif opcode == Opcode.MESSAGE:
-                    channel_id, _, log_time = _MESSAGE_HEADER.unpack_from(body)
-                    yield self.channels[channel_id].topic, log_time, body[_MESSAGE_PREFIX:]
-                elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
-                    self._register(opcode, body)
-                elif opcode == Opcode.METADATA:
-                    record = Metadata.read(ReadDataStream(io.BytesIO(body)))
-                    self.metadata[record.name] = record.metadata
-                elif opcode == Opcode.FOOTER:
-                    self.complete = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-                    if not self.complete:
-                        raise EOFError("no closing magic after the footer")
-                    return
-        except (EOFError, McapError, ValueError, struct.error, zstandard.ZstdError, KeyError, UnicodeDecodeError) as exc:
-            self.cut = f"cut at byte {f.tell()} of {self.size}: {str(exc) or type(exc).__name__}"
-
-    def _register(self, opcode: int, body: bytes) -> None:
-        stream = ReadDataStream(io.BytesIO(body))
-        if opcode == Opcode.CHANNEL:
-            record = Channel.read(stream)
-            self.channels[record.id] = record
-        else:
-            record = Schema.read(stream)
-            self.schemas[record.id] = record
-
-    def _chunk_messages(self, body: bytes) -> Iterator[tuple[str, int, bytes]]:
-        """Decompress one chunk, check its CRC, and parse its records.
-
-        mcap's own readers parse field by field through a stream; slicing the
-        bytes directly is several times faster per message.
-        """
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-        if chunk.compression == "zstd":
-            data = _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == "":
-            data = chunk.data
-        else:
-            raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
-            raise ValueError("chunk CRC mismatch")
-        channels = self.channels
-        pos, end_of_chunk = 0, len(data)
-        while pos < end_of_chunk:
-            opcode, length = _RECORD_HEADER.unpack_from(data, pos)
-            pos += _RECORD_HEADER.size
-            end = pos + length
-            if end > end_of_chunk:
-                raise ValueError("record overruns its chunk")
-            if opcode == Opcode.MESSAGE:
-                channel_id, _, log_time = _MESSAGE_HEADER.unpack_from(data, pos)
-                yield channels[channel_id].topic, log_time, data[pos + _MESSAGE_PREFIX : end]
-            elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
-                self._register(opcode, data[pos:end])
-            pos = end
-
-
-_RECORD_HEADER = struct.Struct("<BQ")  # opcode, record length
-_MESSAGE_HEADER = struct.Struct("<HIQ")  # channel id, sequence, log time (then publish time, data)
-_MESSAGE_PREFIX = 2 + 4 + 8 + 8
-# Index and summary records: a streaming reader needs none of them.
-_SKIPPED_OPCODES = frozenset(
-    {Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
-     Opcode.STATISTICS, Opcode.SUMMARY_OFFSET, Opcode.HEADER, Opcode.DATA_END}
-)
-_ZSTD = zstandard.ZstdDecompressor()
-
-
-def read_summary(path: str | Path) -> Summary | None:
-    """The summary section of a complete log (channels, schemas, statistics); None if the file has none."""
-    with open(path, "rb") as f:
-        try:
-            return SeekingReader(f).get_summary()
-        except (McapError, ValueError, struct.error, OSError):
-            return None
-
-
-def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """A complete log's metadata records (name -> key/values), read through the summary index."""
-    with open(path, "rb") as f:
-        try:
-            return {m.name: m.metadata for m in SeekingReader(f).iter_metadata()}
-        except (McapError, ValueError, struct.error) as exc:
-            raise LogError(f"{path}: cannot read metadata ({exc})") from None
-
-
 def _camera_from_calibration(data: bytes, mount_height: float, where: str) -> tuple[PinholeCamera, np.ndarray]:
-    msg = T.decode_calibration(data)
+    msg = codec.decode_calibration(data)
     K = np.array(msg.K, dtype=np.float64).reshape(3, 3)
     w, h = msg.width, msg.height
     fx = K[0, 0]
@@ -398,7 +258,7 @@ class _WalkAssembler:
         done = None
         if T.CALIBRATION in msgs:
             self.calibration = msgs[T.CALIBRATION][-1]
-        events = [T.decode_json(m) for m in msgs.get(T.EVENTS, ())]
+        events = [codec.decode_json(m) for m in msgs.get(T.EVENTS, ())]
         for ev in events:
             if ev["kind"] == "start":
                 done = self.close()
@@ -406,7 +266,7 @@ class _WalkAssembler:
                     raise LogError(f"{where}: walk {ev['walk_id']} starts without a {T.CALIBRATION} message")
                 if T.TF not in msgs:
                     raise LogError(f"{where}: walk {ev['walk_id']} starts without {T.TF}")
-                mount = T.decode_transforms(msgs[T.TF][0]).get(T.CAMERA_FRAME)
+                mount = codec.decode_transforms(msgs[T.TF][0]).get(T.CAMERA_FRAME)
                 if mount is None:
                     raise LogError(f"{where}: {T.TF} lacks the agent -> camera transform")
                 camera, K = _camera_from_calibration(self.calibration, mount[2], where)
@@ -428,34 +288,34 @@ class _WalkAssembler:
     def _frame(self, t_ns: int, msgs: dict[str, list[bytes]], where: str) -> Frame:
         walk = self.walk
         cam = walk.camera
-        fb = T.decode_json(msgs[T.FEEDBACK][0])
+        fb = codec.decode_json(msgs[T.FEEDBACK][0])
         if fb["walk_id"] != walk.walk_id:
             raise LogError(f"{where}: feedback of walk {fb['walk_id']} inside walk {walk.walk_id}")
         images = {}
         for topic, encoding in ((T.RGB, "rgb8"), (T.DEPTH, "16UC1"), (T.NAVIGABILITY, "mono8")):
             if topic == T.NAVIGABILITY and not self.ground_truth:
                 continue
-            msg = T.decode_image(msgs[topic][0], topic, where)
+            msg = codec.decode_image(msgs[topic][0], topic, where)
             if (msg.width, msg.height) != (cam.width, cam.height) or msg.encoding != encoding:
                 raise LogError(
                     f"{where}: {topic} is {msg.width}x{msg.height} {msg.encoding}, "
                     f"calibration says {cam.width}x{cam.height} ({encoding} expected)"
                 )
-            images[topic] = T.image_array(msg)
+            images[topic] = codec.image_array(msg)
         action = None
         if T.ACTION in msgs:
-            action = int(T.decode_json(msgs[T.ACTION][0])["action"])
+            action = int(codec.decode_json(msgs[T.ACTION][0])["action"])
         gt_nav = true_pose = None
         if self.ground_truth:
             gt_nav = images[T.NAVIGABILITY] > 127
-            x, y, _, yaw = T.decode_transforms(msgs[T.TF][0])[T.AGENT_TRUE_FRAME]
+            x, y, _, yaw = codec.decode_transforms(msgs[T.TF][0])[T.AGENT_TRUE_FRAME]
             true_pose = (x, y, yaw)
         return Frame(
             step=int(fb["step"]),
             log_time_ns=t_ns,
             rgb=images[T.RGB],
-            depth=T.depth_metres(images[T.DEPTH]),
-            pose=T.decode_pose(msgs[T.ODOMETRY][0]),
+            depth=codec.depth_metres(images[T.DEPTH]),
+            pose=codec.decode_pose(msgs[T.ODOMETRY][0]),
             action=action,
             feedback=Feedback(damage=float(fb["damage"]), bump=bool(fb["bump"]), health=float(fb["health"])),
             gt_navigability=gt_nav,
@@ -469,17 +329,6 @@ class _WalkAssembler:
             self.walks_done += 1
             return walk
         return None
-
-
-@contextlib.contextmanager
-def open_stream(path: Path) -> Iterator["LogStream"]:
-    """A :class:`LogStream` over the log at ``path``; :class:`LogError` if it cannot be opened."""
-    try:
-        file = open(path, "rb")
-    except OSError as exc:
-        raise LogError(f"{path}: cannot open ({exc.strerror})") from None
-    with file:
-        yield LogStream(file, path)
 
 
 def read_walks(path: str | Path, *, ground_truth: bool = False) -> Iterator[Walk]:

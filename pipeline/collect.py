@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.files import atomic_path, write_json_atomic
-from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter, read_metadata
+from l2m.datasets.mcap.reader import read_metadata
+from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
@@ -33,8 +33,8 @@ from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import WorldMap
 
 from .executor import run_units
+from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
-from .walk_policy import POLICIES, WalkConfig, make_policy
 
 REPORT_NAME = "collect.json"
 START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands

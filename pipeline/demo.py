@@ -17,10 +17,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from .backproject import LabelConfig
 from .collect import CollectConfig, collect
 from .evaluate import EvalConfig, evaluate
 from .label import label
+from .labels.backproject import LabelConfig
 from .train import TrainConfig, train
 
 

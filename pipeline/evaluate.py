@@ -38,9 +38,8 @@ from typing import Any
 
 import numpy as np
 import pyastar2d
-
 from l2m.datasets.files import atomic_path, write_json_atomic
-from l2m.datasets.nav_topics import ReplayWriter
+from l2m.datasets.replay_log import ReplayWriter
 from l2m.datasets.walk_log import WalkEvent
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
@@ -48,12 +47,12 @@ from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import GRID_RES, Floor
 
-from .agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
-from .eval_report import aggregate, write_markdown, write_plots
 from .executor import run_units
-from .mapping import GlobalMap
-from .planning import PlannerConfig, smooth_path
+from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
+from .nav.mapping import GlobalMap
+from .nav.planning import PlannerConfig, smooth_path
 from .progress import stage_progress
+from .views.report import aggregate, write_markdown, write_plots
 
 TASKS = ("exploration", "navigation", "segmentation")
 
@@ -166,7 +165,6 @@ def _model(path: str):
     """
     if path not in _MODELS:
         import torch  # only where a model is used
-
         from l2m.models.inference import load_model
 
         torch.set_num_threads(1)

@@ -27,17 +27,29 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from l2m.datasets.dataset_card import write_card
 from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
 from l2m.datasets.files import TMP_SUFFIX, atomic_path, write_json_atomic
-from l2m.datasets.manifest import DATA_DIR, MANIFEST_NAME, SCHEMA_VERSION, ShardFile, sha256_file, write_manifest
-from l2m.datasets.shards import REPORT_NAME, ShardWriter, label_quality, read_counts, shard_name
+from l2m.datasets.manifest import (
+    DATA_DIR,
+    MANIFEST_NAME,
+    SCHEMA_VERSION,
+    ShardFile,
+    sha256_file,
+    write_manifest,
+)
+from l2m.datasets.shards import (
+    REPORT_NAME,
+    ShardWriter,
+    label_quality,
+    read_counts,
+    shard_name,
+)
 from l2m.datasets.walk_log import Walk, read_walks
 from l2m.sim.camera import PinholeCamera
 
-from .backproject import LabelConfig, label_walk
 from .executor import run_units
+from .labels.backproject import LabelConfig, label_walk
 from .progress import stage_progress
 
 

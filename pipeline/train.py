@@ -30,8 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch.utils.data import DataLoader
-
 from l2m.datasets.files import atomic_path
 from l2m.datasets.shards import open_dataset, split_maps
 from l2m.datasets.torch_data import ShardDataset
@@ -52,6 +50,7 @@ from l2m.models import (
     read_checkpoint,
     resolve_dtype,
 )
+from torch.utils.data import DataLoader
 
 from .progress import stage_progress
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import FORWARD, LEFT, Feedback, Observation
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_room import SyntheticRoom, run_episode
-
-from l2m.pipeline.agents import AGENT_NAMES, make_agent
-from l2m.pipeline.locomotion import LocomotionConfig, PathFollower
+from l2m.pipeline.nav.agents import AGENT_NAMES, make_agent
+from l2m.pipeline.nav.locomotion import LocomotionConfig, PathFollower
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback
+from synthetic_room import SyntheticRoom, run_episode
 
 CAM = PinholeCamera(width=64, height=48)
 

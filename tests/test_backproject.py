@@ -11,8 +11,7 @@ import math
 
 import numpy as np
 import pytest
-
-from l2m.pipeline.backproject import (
+from l2m.pipeline.labels.backproject import (
     NAVIGABLE,
     NON_NAVIGABLE,
     UNKNOWN,

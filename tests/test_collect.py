@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from l2m.datasets import topics as T
-from l2m.datasets.walk_log import read_metadata, read_walks
+from l2m.datasets.mcap.reader import read_metadata
+from l2m.datasets.walk_log import read_walks
 from l2m.pipeline.collect import CollectConfig, CollectError, collect, plan_units
-from l2m.pipeline.inspect_log import inspect_log
-from l2m.pipeline.walk_policy import RandomGoalWalk, WalkConfig, floor_points
+from l2m.pipeline.nav.walk_policy import RandomGoalWalk, WalkConfig, floor_points
+from l2m.pipeline.views.inspect_log import inspect_log
 from l2m.sim.camera import PinholeCamera, world_to_camera
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
 

@@ -7,10 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from l2m.pipeline.backproject import LabelConfig
 from l2m.pipeline.collect import CollectConfig
 from l2m.pipeline.demo import DemoConfig, demo, headline_table
 from l2m.pipeline.evaluate import EvalConfig
+from l2m.pipeline.labels.backproject import LabelConfig
 from l2m.pipeline.train import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,16 +8,15 @@ import math
 import numpy as np
 import pytest
 import torch
-from mcap.reader import make_reader
-
-from l2m.datasets import nav_topics
+from l2m.datasets import replay_log as nav_topics
 from l2m.models.inference import CHECKPOINT_FORMAT
 from l2m.models.unet import build_model
-from l2m.pipeline.agents import make_agent
 from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, relative_goal
+from l2m.pipeline.nav.agents import make_agent
 from l2m.sim.env import Env
 from l2m.sim.rooms import build_room
 from l2m.sim.types import EnvConfig
+from mcap.reader import make_reader
 
 
 def perfect_mask_oracle(state: dict):

@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from l2m.pipeline.executor import run_units
 
 REPO = Path(__file__).resolve().parents[1]

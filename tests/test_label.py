@@ -13,12 +13,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.shards import decode_table, open_dataset
 from l2m.datasets.walk_log import WalkLogWriter, read_walks
-from l2m.pipeline.backproject import LabelConfig, label_walk
 from l2m.pipeline.label import LabelError, agent_inputs, label
+from l2m.pipeline.labels.backproject import LabelConfig, label_walk
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import Feedback, Observation, StepInfo
 
@@ -173,7 +172,7 @@ def test_inspect_and_view_a_dataset(dataset, tmp_path):
     assert result.returncode == 0, result.stderr
     assert "manifest verified" in result.stdout and f"{report['frames']} frames" in result.stdout
     assert "precision_non_navigable" in result.stdout
-    from l2m.pipeline.view_labels import render_label_frames
+    from l2m.pipeline.views.label_frames import render_label_frames
 
     paths = render_label_frames(out, tmp_path / "view", n=4)
     assert len(paths) == 5 and all(p.stat().st_size > 1000 for p in paths)

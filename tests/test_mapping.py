@@ -6,11 +6,17 @@ import math
 
 import numpy as np
 import pytest
-from synthetic_room import SyntheticRoom, run_episode
-
-from l2m.pipeline.agents import make_agent
-from l2m.pipeline.mapping import GlobalMap, GridGeometry, MapConfig, fuse_cost, geometric_map, semantic_map
+from l2m.pipeline.nav.agents import make_agent
+from l2m.pipeline.nav.mapping import (
+    GlobalMap,
+    GridGeometry,
+    MapConfig,
+    fuse_cost,
+    geometric_map,
+    semantic_map,
+)
 from l2m.sim.camera import PinholeCamera, camera_to_world
+from synthetic_room import SyntheticRoom, run_episode
 
 CAM = PinholeCamera(width=64, height=48)
 CONFIG = MapConfig(size_cells=256)

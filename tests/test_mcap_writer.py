@@ -6,10 +6,9 @@ import io
 
 import numpy as np
 import pytest
+from l2m.datasets.mcap.writer import ChunkedMcapWriter
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.writer import CompressionType, Writer
-
-from l2m.datasets.mcap_writer import ChunkedMcapWriter
 
 
 def _script(writer, flush) -> None:

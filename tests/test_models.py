@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from l2m.models import (
     ARCHS,
     CHECKPOINT_FORMAT,
@@ -21,7 +20,6 @@ from l2m.models import (
     read_checkpoint,
     rgbd_from_observation,
 )
-
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from l2m.pipeline.frontier import FrontierConfig, FrontierExplorer, find_frontiers
-from l2m.pipeline.mapping import GlobalMap, MapConfig
-from l2m.pipeline.planning import PlannerConfig, inflate, plan_path, smooth_path
+from l2m.pipeline.nav.frontier import FrontierConfig, FrontierExplorer, find_frontiers
+from l2m.pipeline.nav.mapping import GlobalMap, MapConfig
+from l2m.pipeline.nav.planning import PlannerConfig, inflate, plan_path, smooth_path
 
 CELL = 0.125
 NO_INFLATION = PlannerConfig(inflation_radius=0.0, clearance_radius=0.0)

@@ -15,8 +15,6 @@ import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import pytest
 import torch
-from torch.utils.data import DataLoader
-
 from l2m.datasets.errors import DatasetError, ShardError
 from l2m.datasets.manifest import ShardFile, sha256_file, write_manifest
 from l2m.datasets.shards import (
@@ -30,6 +28,7 @@ from l2m.datasets.shards import (
     split_maps,
 )
 from l2m.datasets.torch_data import ShardDataset
+from torch.utils.data import DataLoader
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 16, 12

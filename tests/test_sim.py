@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from l2m.sim.camera import PinholeCamera, camera_to_world, world_to_camera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split

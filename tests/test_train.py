@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from l2m.datasets.manifest import ShardFile, sha256_file, write_manifest
 from l2m.datasets.shards import ShardWriter, shard_name
 from l2m.models import build_model, load_model, masked_bce, read_checkpoint
@@ -204,8 +203,12 @@ def test_kill_after_the_first_epoch_then_resume_equals_an_uninterrupted_run(tmp_
 
 def test_render_predictions_writes_one_png_per_held_out_frame(dataset: Path, tmp_path: Path) -> None:
     import cv2
-
-    from l2m.pipeline.view_predictions import PANELS, SCALE, ViewError, render_predictions
+    from l2m.pipeline.views.predictions import (
+        PANELS,
+        SCALE,
+        ViewError,
+        render_predictions,
+    )
 
     report = train(TrainConfig(**{**TINY, "epochs": 1}), dataset, tmp_path / "run", quiet=True)
     paths = render_predictions(tmp_path / "run" / "best.pt", dataset, tmp_path / "view", n=3)

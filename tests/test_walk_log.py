@@ -9,14 +9,15 @@ import pytest
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.reader import make_reader
-
 from l2m.datasets import topics as T
 from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
-from l2m.datasets.walk_log import WalkEvent, WalkLogWriter, read_metadata, read_walks, walk_id
+from l2m.datasets.mcap import codec, scene
+from l2m.datasets.mcap.reader import read_metadata
+from l2m.datasets.walk_log import WalkEvent, WalkLogWriter, read_walks, walk_id
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import Feedback, Observation, StepInfo
 from l2m.sim.world import Floor, WorldMap
+from mcap.reader import make_reader
 
 CAMERA = PinholeCamera(64, 48)
 
@@ -133,7 +134,7 @@ def test_mcap_reader_sees_the_contract(tmp_path):
 
 
 def test_pre_serialised_messages_equal_protobuf_built_ones():
-    enc = T.MessageEncoder(CAMERA)
+    enc = codec.MessageEncoder(CAMERA)
     rng = np.random.default_rng(1)
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
     t = T.LOG_EPOCH_NS + 7 * T.STEP_NS
@@ -164,12 +165,12 @@ def test_static_scene_covers_the_hazard_patches_exactly():
     world = tiny_world()
     mask = world.floor == Floor.LAVA
     covered = np.zeros_like(mask)
-    for ix0, iy0, ix1, iy1 in T._rectangles(mask):
+    for ix0, iy0, ix1, iy1 in scene._rectangles(mask):
         assert not covered[iy0:iy1, ix0:ix1].any()
         covered[iy0:iy1, ix0:ix1] = True
     assert np.array_equal(covered, mask)
     t = T.LOG_EPOCH_NS + 3 * T.STEP_NS
-    (entity,) = SceneUpdate.FromString(T.StaticScene(world).encode(t)).entities
+    (entity,) = SceneUpdate.FromString(scene.StaticScene(world).encode(t)).entities
     assert (entity.id, entity.frame_id, entity.timestamp.seconds, entity.timestamp.nanos) == ("map", "world", t // 10**9, t % 10**9)
     assert len(entity.cubes) == 2 + 1 + 1 + 1  # walls, ledge, one lava rectangle, one decor rectangle
     assert len(entity.cylinders) == 1

@@ -36,7 +36,6 @@ import functools
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
-
 from l2m.sim.camera import PinholeCamera, camera_to_world
 
 UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2

@@ -2,7 +2,7 @@
 
 Every agent sees only what a robot would: the observation (rgb, depth, the
 noisy odometry pose) and the feedback of its last action. It builds its own
-:class:`~l2m.pipeline.mapping.GlobalMap` at the estimated pose. The affordance
+:class:`~l2m.pipeline.nav.mapping.GlobalMap` at the estimated pose. The affordance
 variants also call ``affordance(rgbd) -> P(non-navigable)`` on every frame, where
 ``rgbd`` is (H, W, 4) float32 with r, g, b in [0, 1] and depth in metres (the
 training input), so the learned model, or in tests a perfect mask, plugs in.
@@ -19,7 +19,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import ACTIONS, LEFT, Feedback, Observation
 

@@ -16,7 +16,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback
 
 

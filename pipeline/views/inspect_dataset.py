@@ -6,8 +6,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from l2m.datasets.shards import LABEL_MAP, label_quality, open_dataset, read_counts, split_maps
+from l2m.datasets.shards import (
+    LABEL_MAP,
+    label_quality,
+    open_dataset,
+    read_counts,
+    split_maps,
+)
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from . import topics as T
-from .mcap_writer import ChunkedMcapWriter
+from .mcap.writer import ChunkedMcapWriter
 from .walk_log import WalkLogWriter
 
 COSTMAP = "/nav/costmap"

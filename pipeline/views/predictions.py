@@ -12,7 +12,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-
 from l2m.datasets.files import atomic_path
 from l2m.datasets.shards import open_dataset
 from l2m.datasets.torch_data import ShardDataset

@@ -7,14 +7,13 @@ import re
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
-
-from l2m.datasets import nav_topics as N
+from l2m.datasets import replay_log as N
 from l2m.datasets import topics as T
 from l2m.datasets.walk_log import read_walks
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import Feedback, Observation, StepInfo
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 CAM = PinholeCamera(width=32, height=24)
 

@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
 

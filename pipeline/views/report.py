@@ -210,7 +210,6 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     from l2m.datasets.files import atomic_path
 
     written = []

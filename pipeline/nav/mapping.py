@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from l2m.sim.camera import PinholeCamera, camera_to_world, world_to_camera
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from l2m.datasets import topics as T
 from l2m.datasets.errors import LogError
-from l2m.datasets.walk_log import METADATA_NAME, open_stream
+from l2m.datasets.mcap.reader import open_stream
+from l2m.datasets.walk_log import METADATA_NAME
 
 
 @dataclass(frozen=True)
