@@ -135,6 +135,7 @@ def evaluate(
     replays: bool = typer.Option(True, help="write one MCAP replay per episode"),
     replay_every: int = typer.Option(1, help="log every k-th step to the replays (~11 kB per logged step at 96x72)"),
     workers: int = typer.Option(1, help="processes (one episode per unit)"),
+    rl_model: list[Path] = typer.Option([], "--rl-model", help="a train-rl ppo.zip (repeatable, one per task): adds agent ppo or ppo-nav"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
@@ -150,7 +151,7 @@ def evaluate(
             maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
             navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every,
         )
-        report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
+        report = run_evaluate(config, model, out, workers=workers, quiet=quiet, rl_models=tuple(rl_model))
     except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
@@ -160,6 +161,40 @@ def evaluate(
         typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
     if seg:
         typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command("train-rl")
+def train_rl(
+    task: str = typer.Option("exploration", help="exploration (l2m/Explore-v0) or navigation (l2m/Navigate-v0)"),
+    steps: int = typer.Option(200_000, help="env steps (samples) in all; the paper used 2M"),
+    out: Path = typer.Option(..., "--out", help="run directory: ppo.zip, checkpoints/, tb/ (TensorBoard), train_rl.json"),
+    maps: str = typer.Option("train", help="map seeds the episodes draw from: train, test, A-B or A,B,C"),
+    n_envs: int = typer.Option(2, help="environment processes"),
+    seed: int = typer.Option(0, help="seed of the policy, the environments and the sampling"),
+    resume: bool = typer.Option(False, "--resume", help="continue OUT from its last checkpoint (its step count and optimiser)"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Train the PPO baseline (stable-baselines3) on the registered Gymnasium environment (needs pip install '.[rl]')."""
+    from l2m.pipeline.rl import RLError
+
+    try:
+        from l2m.pipeline.rl import require_rl
+
+        require_rl()
+        from l2m.pipeline.rl.envs import RLEnvConfig
+        from l2m.pipeline.train_rl import RLTrainConfig
+        from l2m.pipeline.train_rl import train_rl as run_train_rl
+
+        config = RLTrainConfig(env=RLEnvConfig(task=task, maps=maps), steps=steps, n_envs=n_envs, seed=seed)
+        report = run_train_rl(config, out, resume=resume, quiet=quiet)
+    except (RLError, ValueError, OSError) as exc:
+        fail(str(exc))
+    ret = report["mean_episode_return"]
+    typer.echo(
+        f"trained PPO ({report['task']}) to {report['samples']:,} env steps ({report['samples_this_run']:,} in this run, "
+        f"{report['wall_s']:.0f} s, {report['env_steps_per_s']} steps/s); mean return of the last {report['episodes_in_mean']} "
+        f"episodes: {'n/a' if ret is None else f'{ret:.3f}'}; {report['model']}"
+    )
 
 
 @app.command()

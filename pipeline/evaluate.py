@@ -48,7 +48,7 @@ from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import GRID_RES, Floor
 
 from .executor import run_units
-from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
+from .nav.agents import AGENT_NAMES, RL_AGENT_NAMES, AgentConfig, MappingAgent, agent_task, make_agent
 from .nav.mapping import GlobalMap
 from .nav.planning import PlannerConfig, smooth_path
 from .progress import stage_progress
@@ -96,12 +96,12 @@ class EvalConfig:
         if bad_tasks or not self.tasks:
             problems.append(f"tasks must be among {', '.join(TASKS)}, got {', '.join(self.tasks) or 'none'}")
         for name in self.exploration_agents + self.navigation_agents:
-            if name not in AGENT_NAMES:
-                problems.append(f"unknown agent {name!r} (expected one of {', '.join(AGENT_NAMES)})")
-        if any(n.startswith("nav") for n in self.exploration_agents) or any(
-            not n.startswith("nav") for n in self.navigation_agents
+            if name not in AGENT_NAMES + RL_AGENT_NAMES:
+                problems.append(f"unknown agent {name!r} (expected one of {', '.join(AGENT_NAMES + RL_AGENT_NAMES)})")
+        if any(agent_task(n) != "exploration" for n in self.exploration_agents) or any(
+            agent_task(n) != "navigation" for n in self.navigation_agents
         ):
-            problems.append("exploration agents are random/frontier*, navigation agents nav*")
+            problems.append("exploration agents are random/frontier*/ppo, navigation agents nav*/ppo-nav")
         for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -136,6 +136,7 @@ class Unit:
     out_dir: str = ""
     model_path: str | None = None
     config: EvalConfig = field(default_factory=EvalConfig)
+    rl_model: str | None = None  # the train-rl policy of a ppo / ppo-nav unit
 
     @property
     def name(self) -> str:
@@ -221,7 +222,7 @@ def _episode(unit: Unit) -> dict[str, Any]:
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
     affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
-    agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
+    agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent, policy=unit.rl_model)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
     scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
@@ -361,18 +362,35 @@ def _torch_threads() -> int | None:
     return None if torch is None else torch.get_num_threads()
 
 
-def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) -> list[Unit]:
-    """Every unit of the evaluation, in a fixed order."""
+def learned_samples(config: EvalConfig, checkpoint: dict | None, rl_paths: dict[str, str]) -> dict[str, dict]:
+    """What each agent's learned part consumed: the affordance model's training frames, PPO's env steps."""
+    out: dict[str, dict] = {}
+    agents = (config.exploration_agents if "exploration" in config.tasks else ()) + (
+        config.navigation_agents if "navigation" in config.tasks else ()
+    )
+    for agent in agents:
+        if agent.endswith("+affordance") and checkpoint is not None:
+            out[agent] = {"learned": "affordance model", "samples": int(checkpoint["train_frames"]), "unit": "labelled frames"}
+        elif agent in rl_paths:
+            from .rl.agent import model_samples
+
+            out[agent] = {"learned": "PPO policy", "samples": model_samples(rl_paths[agent]), "unit": "env steps"}
+    return out
+
+
+def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path, rl_models: dict[str, str] | None = None) -> list[Unit]:
+    """Every unit of the evaluation, in a fixed order. ``rl_models``: RL agent name -> its model path."""
     seeds = parse_map_spec(config.maps)
     units = []
     base = dict(out_dir=str(out_dir), model_path=model_path, config=config)
+    rl = rl_models or {}
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, **base) for s in seeds]
     if "navigation" in config.tasks:
-        units += [Unit("navigation", s, agent=a, **base) for a in config.navigation_agents for s in seeds]
+        units += [Unit("navigation", s, agent=a, rl_model=rl.get(a), **base) for a in config.navigation_agents for s in seeds]
     if "exploration" in config.tasks:
         units += [
-            Unit("exploration", s, agent=a, run=r, **base)
+            Unit("exploration", s, agent=a, run=r, rl_model=rl.get(a), **base)
             for a in config.exploration_agents
             for s in seeds
             for r in range(config.runs)
@@ -387,17 +405,31 @@ def evaluate(
     *,
     workers: int = 1,
     quiet: bool = False,
+    rl_models: tuple[str | Path, ...] = (),
 ) -> dict[str, Any]:
-    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+
+    ``rl_models``: train-rl models, at most one per task; each adds its agent (``ppo``, ``ppo-nav``).
+    """
     out = Path(out_dir)
+    rl_paths: dict[str, str] = {}
+    if rl_models or set(config.exploration_agents + config.navigation_agents) & set(RL_AGENT_NAMES):
+        from .rl import RLError
+        from .rl.agent import with_rl_agents
+
+        try:
+            config, rl_paths = with_rl_agents(config, list(rl_models))
+        except RLError as exc:
+            raise EvaluateError(str(exc)) from None
+    checkpoint = None
     if config.needs_model():
         if model_path is None:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
         from l2m.models.inference import read_checkpoint
 
-        read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
+        checkpoint = read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
     model = None if model_path is None else str(model_path)
-    units = plan_units(config, model, out)
+    units = plan_units(config, model, out, rl_paths)
     results = []
     threads = _torch_threads()
     try:
@@ -413,6 +445,8 @@ def evaluate(
             torch.set_num_threads(threads)
     report = aggregate(results, config)
     report["model"] = model
+    report["rl_models"] = rl_paths
+    report["samples"] = learned_samples(config, checkpoint, rl_paths)
     report["config"] = config.to_json()
     write_json_atomic(out / "report.json", report)
     write_plots(report, out)

@@ -32,6 +32,12 @@ Pose = tuple[float, float, float]  # x, y [m], theta [rad]
 XY = tuple[float, float]  # [m]
 
 AGENT_NAMES: tuple[str, ...] = ("random", "frontier", "frontier+affordance", "nav", "nav-replan1", "nav+affordance")
+RL_AGENT_NAMES: tuple[str, ...] = ("ppo", "ppo-nav")  # train-rl policies (l2m.pipeline.rl.agent, the rl extra)
+
+
+def agent_task(name: str) -> str:
+    """The task an agent is built for: navigation (nav*, ppo-nav) or exploration (the others)."""
+    return "navigation" if name.startswith("nav") or name == "ppo-nav" else "exploration"
 
 
 @dataclass(frozen=True)
@@ -264,11 +270,23 @@ class NavAgent(PlanningAgent):
 
 
 def make_agent(
-    name: str, *, affordance: Affordance | None = None, seed: int = 0, config: AgentConfig = AgentConfig()
+    name: str,
+    *,
+    affordance: Affordance | None = None,
+    seed: int = 0,
+    config: AgentConfig = AgentConfig(),
+    policy: str | None = None,
 ) -> MappingAgent:
-    """Build one of ``AGENT_NAMES``; the ``+affordance`` agents need ``affordance``, the others ignore it."""
+    """Build one of ``AGENT_NAMES`` or ``RL_AGENT_NAMES``; the ``+affordance`` agents need ``affordance``,
+    the RL agents ``policy`` (a train-rl model path); the others ignore both."""
+    if name in RL_AGENT_NAMES:
+        if policy is None:
+            raise ValueError(f"agent {name!r} needs a PPO model (--rl-model)")
+        from l2m.pipeline.rl.agent import PPOAgent  # the rl extra, imported only when used
+
+        return PPOAgent(name, policy, config, seed)
     if name not in AGENT_NAMES:
-        raise ValueError(f"unknown agent {name!r}; expected one of {', '.join(AGENT_NAMES)}")
+        raise ValueError(f"unknown agent {name!r}; expected one of {', '.join(AGENT_NAMES + RL_AGENT_NAMES)}")
     uses_affordance = name.endswith("+affordance")
     if uses_affordance and affordance is None:
         raise ValueError(f"agent {name!r} needs an affordance model")

@@ -192,6 +192,11 @@ def write_markdown(report: dict[str, Any]) -> str:
                     f"{_fmt(row['damage_mean'], 1)} | {_fmt(row['reached_any_damage'])} | {_fmt(ratio) if ratio != '' else ''} |"
                 )
         lines += ["", "![success vs damage](success_vs_damage.png)", ""]
+    if report.get("samples"):
+        lines += ["## Samples consumed by the learned parts", "", "| agent | learned part | samples |", "|---|---|---|"]
+        for agent, row in report["samples"].items():
+            lines.append(f"| {agent} | {row['learned']} | {row['samples']:,} {row['unit']} |")
+        lines.append("")
     if report["segmentation"]:
         lines += ["## Segmentation (non-navigable class, P > 0.5, against ground truth)", ""]
         lines += ["| split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|"]

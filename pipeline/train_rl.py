@@ -1,0 +1,194 @@
+"""train-rl: PPO (stable-baselines3) on ``l2m/Explore-v0`` or ``l2m/Navigate-v0`` (paper §4.1, Chen et al. 2019).
+
+    report = train_rl(RLTrainConfig(env=RLEnvConfig(task="exploration"), steps=200_000), "runs/rl")
+
+``n_envs`` environments step in their own processes (SubprocVecEnv; 1 runs in
+this process); the policy and its updates run here on one torch thread (two
+threads on two shared cores oversubscribe). The run directory holds:
+
+- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow);
+- ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically;
+- ``tb/PPO_1/``: SB3's TensorBoard logs (``rollout/ep_rew_mean`` is the training curve);
+- ``ppo.zip``: the final policy, the file ``evaluate --rl-model`` takes;
+- ``train_rl.json``: samples (env steps), wall time, env steps/s, the mean return of the last episodes.
+
+``resume`` continues from the newest checkpoint with its step count, optimiser
+state and TensorBoard run; the environments restart their episodes (their state
+is not in a checkpoint), so a resumed run is not bit-identical to an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import dataclass, field, fields
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from l2m.datasets.files import atomic_path, write_json_atomic
+
+from .rl import RLError, require_rl
+from .rl.envs import RLEnvConfig
+
+CONFIG, REPORT, FINAL, CHECKPOINTS = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints"
+CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
+RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
+
+
+@dataclass(frozen=True)
+class RLTrainConfig:
+    """Options of train-rl. PPO's defaults follow SB3's Atari settings, scaled to 2 cores."""
+
+    env: RLEnvConfig = field(default_factory=RLEnvConfig)
+    steps: int = 200_000  # env steps (samples) in all; the paper used 2M
+    n_envs: int = 2  # environment processes
+    n_steps: int = 128  # rollout length per environment between updates [steps]
+    batch_size: int = 64  # samples per minibatch
+    n_epochs: int = 4  # passes over each rollout
+    learning_rate: float = 2.5e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.1
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    checkpoint_every: int = 10_000  # env steps between checkpoints
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size > self.n_steps * self.n_envs:
+            problems.append(f"batch_size {self.batch_size} exceeds a rollout of n_steps x n_envs = {self.n_steps * self.n_envs}")
+        if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
+            problems.append("gamma and gae_lambda must be in (0, 1]")
+        if self.learning_rate <= 0 or self.clip_range <= 0:
+            problems.append("learning_rate and clip_range must be > 0")
+        if problems:
+            raise RLError("invalid RLTrainConfig: " + "; ".join(problems))
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "env"} | {"env": self.env.to_json()}
+
+
+def _make_env(config: RLEnvConfig):
+    """One environment, in its own process: numpy only, so one torch thread is plenty."""
+    import torch
+
+    from .rl.envs import L2MEnv
+
+    torch.set_num_threads(1)
+    return L2MEnv(config)
+
+
+def _checkpoints(out: Path) -> list[tuple[int, Path]]:
+    found = [(int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip") if (m := CHECKPOINT_NAME.match(p.name))]
+    return sorted(found)
+
+
+def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
+    """A fresh run needs an empty OUT; a resumed one the recorded recipe (``steps`` aside)."""
+    path = out / CONFIG
+    if not resume:
+        if path.exists() or _checkpoints(out):
+            raise RLError(f"{out} already holds a PPO run: pass --resume to continue it, or a new --out")
+        return
+    if not path.exists():
+        raise RLError(f"{path}: no run to resume (start without --resume)")
+    recorded = json.loads(path.read_text())
+    wanted = config.to_json()
+    differ = sorted(k for k in set(recorded) | set(wanted) if k != "steps" and recorded.get(k) != wanted.get(k))
+    if differ:
+        raise RLError(f"{path}: --resume with a different recipe ({', '.join(differ)}); use the recorded options or a new --out")
+
+
+def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, quiet: bool = False) -> dict[str, Any]:
+    """Train (or resume) PPO to ``config.steps`` env steps; write the run directory; return train_rl.json's dict."""
+    require_rl()
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    from .progress import stage_progress
+    from .rl.features import L2MFeatures
+
+    out = Path(out)
+    _check_recipe(config, out, resume)
+    write_json_atomic(out / CONFIG, config.to_json())
+    torch.set_num_threads(1)
+    env_fns = [partial(_make_env, config.env) for _ in range(config.n_envs)]
+    venv = VecMonitor(SubprocVecEnv(env_fns) if config.n_envs > 1 else DummyVecEnv(env_fns))
+
+    class AtomicCheckpoint(CheckpointCallback):
+        """SB3's checkpoint schedule and names, written under a temporary name and renamed (crash-safe)."""
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                with atomic_path(self._checkpoint_path(extension="zip")) as tmp:
+                    self.model.save(tmp)
+            return True
+
+    class Progress(BaseCallback):
+        """The stage's progress bar, advanced every env step (all environments together)."""
+
+        def __init__(self, bar) -> None:
+            super().__init__()
+            self.bar = bar
+            self.task = bar.add_task("train-rl", total=config.steps, completed=0, rate="")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.task, completed=self.num_timesteps, rate=f"{len(self.model.ep_info_buffer)} episodes")
+            return True
+
+    try:
+        found = _checkpoints(out) if resume else []
+        if found:
+            start_steps, path = found[-1]
+            model = PPO.load(path, env=venv, device="cpu")
+        else:
+            start_steps = 0
+            model = PPO(
+                "MultiInputPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
+                learning_rate=config.learning_rate, gamma=config.gamma, gae_lambda=config.gae_lambda,
+                clip_range=config.clip_range, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
+                policy_kwargs={"features_extractor_class": L2MFeatures}, tensorboard_log=str(out / "tb"),
+                seed=config.seed, device="cpu", verbose=0,
+            )
+        model.l2m_env = config.env.to_json()  # saved with the model: the agent rebuilds the same inputs
+        checkpoint = AtomicCheckpoint(max(config.checkpoint_every // config.n_envs, 1), str(out / CHECKPOINTS), name_prefix="ppo")
+        remaining = max(config.steps - model.num_timesteps, 0)
+        t0 = time.perf_counter()
+        with stage_progress(quiet=quiet) as bar:
+            callbacks = CallbackList([checkpoint, Progress(bar)])
+            model.learn(remaining, callback=callbacks, tb_log_name="PPO", reset_num_timesteps=not found)
+        wall = time.perf_counter() - t0
+        with atomic_path(out / FINAL) as tmp:
+            model.save(tmp)
+        returns = [float(info["r"]) for info in model.ep_info_buffer]
+        lengths = [int(info["l"]) for info in model.ep_info_buffer]
+    finally:
+        venv.close()
+    done = model.num_timesteps - start_steps
+    report = {
+        "task": config.env.task,
+        "samples": int(model.num_timesteps),
+        "samples_this_run": int(done),
+        "resumed_from": start_steps if found else None,
+        "wall_s": round(wall, 1),
+        "env_steps_per_s": round(done / wall, 1) if wall > 0 else None,
+        "episodes_in_mean": len(returns),
+        "mean_episode_return": round(sum(returns) / len(returns), 4) if returns else None,
+        "mean_episode_length": round(sum(lengths) / len(lengths), 1) if lengths else None,
+        "model": str(out / FINAL),
+        "config": config.to_json(),
+    }
+    if report["env_steps_per_s"]:
+        report["hours_per_2M_samples"] = round(2_000_000 / report["env_steps_per_s"] / 3600, 1)
+    write_json_atomic(out / REPORT, report)
+    return report
+
