@@ -45,8 +45,8 @@ class RLTrainConfig:
     env: RLEnvConfig = field(default_factory=RLEnvConfig)
     steps: int = 200_000  # env steps (samples) in all; the paper used 2M
     n_envs: int = 2  # environment processes
-    n_steps: int = 128  # rollout length per environment between updates [steps]
-    batch_size: int = 64  # samples per minibatch
+    n_steps: int = 256  # rollout length per environment between updates [steps]
+    batch_size: int = 128  # samples per minibatch
     n_epochs: int = 4  # passes over each rollout
     learning_rate: float = 2.5e-4
     gamma: float = 0.99

@@ -166,12 +166,13 @@ class L2MEnv(gym.Env):
         map_seed = int(self._map_seeds[int(self.np_random.integers(len(self._map_seeds)))])
         self._sim = self._sim_for(map_seed)
         start = {"random_start": True} if self.config.random_start else {}
-        obs, info = self._sim.reset(seed=int(self.np_random.integers(2**31)), options=start)
+        obs, _ = self._sim.reset(seed=int(self.np_random.integers(2**31)), options=start)
         world = self._sim.world
         goal = None
         if self.config.task == "navigation":
-            # The goal relative to the start, as the evaluation gives it: no map coordinates leak.
-            goal = relative_goal(info.true_pose, world.nav_goal)
+            # The task: the goal relative to the start, as the evaluation gives it. The odometry
+            # frame is the world frame at reset, so this reads no ground-truth pose.
+            goal = relative_goal(obs.odometry, world.nav_goal)
         self._inputs = PolicyInput(self.config.inputs, self._sim.camera, obs.odometry, goal)
         self._last = self._inputs.observe(obs)
         self._steps, self._damage = 0, 0.0

@@ -34,9 +34,9 @@ class L2MFeatures(BaseFeaturesExtractor):
         h, w = observation_space["depth"].shape
         self.max_depth = float(observation_space["depth"].high.max())
         self.camera = nn.Sequential(
-            nn.Conv2d(4, 32, 5, stride=2, padding=2), nn.ReLU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(4, 16, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
             nn.Flatten(),
         )
         self.camera_head = nn.Sequential(nn.Linear(_flat_size(self.camera, (4, h, w)), camera_dim), nn.ReLU())

@@ -173,6 +173,7 @@ class PolicyInput:
         win = (slice(row0, row1), slice(col0, col1))
         known = self.map.known[win]
         obstacle = known & (self.map.occupancy[win] >= self.map.config.obstacle_threshold)
-        layers = np.stack([known, obstacle, self.visited[win]], axis=-1).astype(np.uint8) * np.uint8(255)
+        layers = np.stack([known, obstacle, self.visited[win]], axis=-1).view(np.uint8)  # bool is one byte: 0 / 1
+        np.multiply(layers, np.uint8(255), out=layers)
         corner = (grid.origin[0] + col0 * grid.cell_size, grid.origin[1] + row0 * grid.cell_size)
         return egocentric_crop(layers, corner, grid.cell_size, pose, extent, self.config.crop_pixels)
