@@ -18,6 +18,7 @@ pytest.importorskip("stable_baselines3", reason="the rl extra is not installed: 
 import l2m  # noqa: E402,F401  registers the environments
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate  # noqa: E402
+from l2m.pipeline.nav.agents import make_agent  # noqa: E402
 from l2m.pipeline.nav.mapping import GlobalMap  # noqa: E402
 from l2m.pipeline.rl import RLError, require_rl  # noqa: E402
 from l2m.pipeline.rl import envs as rl_envs  # noqa: E402
@@ -193,3 +194,20 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
         evaluate(dataclasses.replace(eval_config, exploration_agents=("ppo",)), None, tmp_path / "eval2", quiet=True)
     with pytest.raises(EvaluateError, match="two ppo models"):
         evaluate(eval_config, None, tmp_path / "eval3", quiet=True, rl_models=(out / "ppo.zip", out / "ppo.zip"))
+
+
+def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):
+    env = RLEnvConfig(task="navigation", maps="1,2", **TINY)
+    config = RLTrainConfig(env=env, steps=64, n_envs=2, n_steps=16, batch_size=32, n_epochs=1, checkpoint_every=32)
+    trained = train_rl(config, tmp_path / "rl", quiet=True)
+    assert trained["samples"] == 64
+    eval_config = EvalConfig(
+        maps="1000", tasks=("navigation",), navigation_steps=20, navigation_agents=("nav",), resolution="32x24", replays=False
+    )
+    report = evaluate(eval_config, None, tmp_path / "eval", quiet=True, rl_models=(tmp_path / "rl" / "ppo.zip",))
+    assert report["navigation"]["all"]["ppo-nav"]["trials"] == 1
+    assert report["samples"]["ppo-nav"]["samples"] == 64
+    with pytest.raises(RLError, match="navigation model cannot drive agent ppo"):
+        make_agent("ppo", policy=str(tmp_path / "rl" / "ppo.zip"))
+    with pytest.raises(EvaluateError, match="not a readable PPO model"):
+        evaluate(eval_config, None, tmp_path / "eval2", quiet=True, rl_models=("README.md",))

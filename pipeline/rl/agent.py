@@ -25,35 +25,51 @@ RL_AGENTS = {"exploration": "ppo", "navigation": "ppo-nav"}  # task -> agent nam
 _POLICIES: dict[str, Any] = {}  # model path -> loaded PPO, one per process
 
 
+def _not_ours(path, exc: Exception) -> RLError:
+    detail = str(exc).splitlines()[0] if str(exc) else ""
+    return RLError(f"{path}: not a readable PPO model ({type(exc).__name__}: {detail})")
+
+
+def read_model_data(path: str | Path) -> dict[str, Any]:
+    """The saved attributes of a train-rl model (``l2m_env``, ``num_timesteps``, ...), without building the policy."""
+    require_rl()
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    if not Path(path).is_file():
+        raise RLError(f"{path}: no such PPO model")
+    try:
+        data, _, _ = load_from_zip_file(path, device="cpu")
+    except Exception as exc:  # SB3 raises many types for a foreign or corrupt zip
+        raise _not_ours(path, exc) from None
+    if not isinstance(data, dict) or not isinstance(data.get("l2m_env"), dict):
+        raise RLError(f"{path}: not a PPO model written by train-rl (no l2m_env recipe)")
+    return data
+
+
 def load_policy(path: str | Path):
     """The PPO model of a train-rl ``ppo.zip`` (or checkpoint), loaded once per process on one torch thread."""
     key = str(path)
     if key not in _POLICIES:
-        require_rl()
+        read_model_data(path)  # one-line errors for a missing, foreign or corrupt file
         import torch
         from stable_baselines3 import PPO
 
         torch.set_num_threads(1)  # one frame at a time beside the sim: more threads only contend
-        if not Path(path).is_file():
-            raise RLError(f"{path}: no such PPO model")
         try:
-            model = PPO.load(path, device="cpu")
-        except Exception as exc:  # SB3 raises many types for a foreign or corrupt zip
-            raise RLError(f"{path}: not a readable PPO model ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
-        if not isinstance(getattr(model, "l2m_env", None), dict):
-            raise RLError(f"{path}: a PPO model, but not one written by train-rl (no l2m_env recipe)")
-        _POLICIES[key] = model
+            _POLICIES[key] = PPO.load(path, device="cpu")
+        except Exception as exc:
+            raise _not_ours(path, exc) from None
     return _POLICIES[key]
 
 
 def model_task(path: str | Path) -> str:
     """The task (exploration or navigation) a train-rl model was trained for."""
-    return load_policy(path).l2m_env["task"]
+    return read_model_data(path)["l2m_env"]["task"]
 
 
 def model_samples(path: str | Path) -> int:
     """Env steps (samples) the model was trained on."""
-    return int(load_policy(path).num_timesteps)
+    return int(read_model_data(path)["num_timesteps"])
 
 
 def with_rl_agents(config, rl_models: list[str | Path]):

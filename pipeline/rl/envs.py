@@ -52,6 +52,7 @@ from .policy_input import CROP_CHANNELS, GOAL_RANGE, InputConfig, PolicyInput
 
 RL_TASKS = ("exploration", "navigation")
 MAPS_CACHED = 8  # sim environments kept per gym environment (a map costs ~0.2 s to generate)
+PROTOCOL = EvalConfig()  # the evaluation's protocol: step limits, death, success radius
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class RLEnvConfig:
     task: str = "exploration"  # exploration or navigation
     maps: str = "train"  # map spec the episodes draw from: train, test, A-B or A,B,C
     random_start: bool = True  # start anywhere free (True) or at the map's start (the protocol's)
-    resolution: str = EvalConfig().resolution  # camera image WxH; the policy sees inputs.image
+    resolution: str = PROTOCOL.resolution  # camera image WxH; the policy sees inputs.image
     monsters: bool = True
     area_reward: float = 0.1  # reward per m² of newly explored area
     damage_penalty: float = 0.02  # penalty per point of damage (death at 100 costs 2, ~20 m² of exploring)
@@ -98,13 +99,11 @@ class RLEnvConfig:
     @property
     def max_steps(self) -> int:
         """The protocol's step limit of this task [steps]."""
-        protocol = EvalConfig()
-        return protocol.exploration_steps if self.task == "exploration" else protocol.navigation_steps
+        return PROTOCOL.exploration_steps if self.task == "exploration" else PROTOCOL.navigation_steps
 
     @property
     def max_damage(self) -> float:
-        protocol = EvalConfig()
-        return protocol.exploration_max_damage if self.task == "exploration" else protocol.navigation_max_damage
+        return PROTOCOL.exploration_max_damage if self.task == "exploration" else PROTOCOL.navigation_max_damage
 
     def to_json(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "inputs"}
@@ -196,7 +195,7 @@ class L2MEnv(gym.Env):
         if cfg.task == "navigation":
             reward += cfg.progress_reward * (distance - self._inputs.goal_distance(obs.odometry))
             gx, gy = self._sim.world.nav_goal
-            reached = math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= EvalConfig().success_radius
+            reached = math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= PROTOCOL.success_radius
             reward += cfg.success_reward * reached
         terminated = reached or self._damage >= cfg.max_damage
         truncated = not terminated and self._steps >= cfg.max_steps
