@@ -9,7 +9,7 @@ run does once per map; what a process pays once (imports, loading the compiled
 renderer, about 0.4 s) is left out, as a long run amortises it. For reading the number off, it also times the
 bare ``env.step`` and ``env.reset`` on the same map: ``reset_share`` is the
 fraction of collect's time spent in the walks' resets (one per walk, walks are
-short). Target (DESIGN.md §11): >= 1,500 frames/s per core at 96x72. Prints one
+short). Target (docs/design.md §11): >= 1,500 frames/s per core at 96x72. Prints one
 JSON line.
 """
 

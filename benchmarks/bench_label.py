@@ -8,7 +8,7 @@ process (workers=1) so that its peak RSS (``resource.getrusage``) is its own.
 Memory must not grow with the size of the log: label streams one walk at a
 time and buffers at most one row group. Best of a few repeats for the rate, so
 a busy neighbour does not decide it; ``frames_per_cpu_s`` divides by the
-process's CPU time instead of the wall clock. Target (DESIGN.md §11): >= 2,000
+process's CPU time instead of the wall clock. Target (docs/design.md §11): >= 2,000
 frames/s per core at 96x72. Prints one JSON line per size.
 """
 

@@ -4,7 +4,7 @@
 
 - ``astar``: one re-plan (inflation, A*, smoothing) corner to corner on a
   256² and a 512² cost map of rooms, doorways and hazard blobs, half of it
-  unknown; median over repeats. Target (DESIGN.md §11): <= 25 ms at 512².
+  unknown; median over repeats. Target (docs/design.md §11): <= 25 ms at 512².
 - ``frontier``: one frontier selection from scratch (detection, clustering,
   A* to the chosen goal) on a 512² map with a partly explored area.
 - ``exploration``: seconds for one ``--episode-steps`` episode on test map 1000

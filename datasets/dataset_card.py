@@ -13,9 +13,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from .encoding import LABEL_NAMES
 from .files import atomic_path
 from .manifest import ShardFile, split_maps
-from .shards import CARD_NAME, COLUMNS, LABEL_MAP, ROW_GROUP_ROWS, SCHEMA_VERSION
+from .shards import CARD_NAME, COLUMNS, ROW_GROUP_ROWS, SCHEMA_VERSION
 
 PAPER = "Qi, Mullapudi, Gupta, Ramanan. Learning to Move with Affordance Maps. ICLR 2020"
 
@@ -56,9 +57,9 @@ happened on the agent's walks into the frames it saw before (the method of
 
 | value | meaning | share of all pixels |
 |---|---|---|
-| 0 | {LABEL_MAP[0]}: no evidence either way (the loss ignores it) | {pct(report["fraction_unknown"])} |
-| 1 | {LABEL_MAP[1]} | {pct(report["fraction_navigable"])} |
-| 2 | {LABEL_MAP[2]} | {pct(report["fraction_non_navigable"])} |
+| 0 | {LABEL_NAMES[0]}: no evidence either way (the loss ignores it) | {pct(report["fraction_unknown"])} |
+| 1 | {LABEL_NAMES[1]} | {pct(report["fraction_navigable"])} |
+| 2 | {LABEL_NAMES[2]} | {pct(report["fraction_non_navigable"])} |
 
 ## How the labels were made
 

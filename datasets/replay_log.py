@@ -1,4 +1,4 @@
-"""Evaluation replays: a walk log plus what the planner thought, step by step (DESIGN.md §4).
+"""Evaluation replays: a walk log plus what the planner thought, step by step (docs/design.md §4).
 
 A replay is a walk log written by :class:`ReplayWriter`, the collect stage's
 :class:`~l2m.datasets.walk_log.WalkLogWriter` with four more topics:

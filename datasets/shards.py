@@ -1,4 +1,4 @@
-"""The labelled-frame dataset: Parquet shards, their manifest, and readers (DESIGN.md §6).
+"""The labelled-frame dataset: Parquet shards, their manifest, and readers (docs/design.md §6).
 
 A dataset directory::
 
@@ -27,6 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .encoding import NAVIGABLE, NON_NAVIGABLE, UNKNOWN, depth_from_mm, depth_to_mm
 from .errors import ShardError
 from .manifest import (
     DATA_DIR,
@@ -38,7 +39,7 @@ from .manifest import (
 )
 
 __all__ = [
-    "COLUMNS", "DATA_DIR", "LABEL_MAP", "SCHEMA_VERSION", "DatasetInfo", "ShardFile", "ShardWriter",
+    "COLUMNS", "DATA_DIR", "SCHEMA_VERSION", "DatasetInfo", "ShardFile", "ShardWriter",
     "decode_table", "iter_row_groups", "label_quality", "open_dataset", "read_counts", "shard_name",
     "shard_schema", "split_maps",
 ]
@@ -52,10 +53,6 @@ COMPRESSION_LEVEL = 1  # level 3 writes ~4% smaller shards at twice the cost
 # ~6x the cost of storing it plain, and the label stage's speed target is tight.
 UNCOMPRESSED_COLUMNS = ("depth",)
 COUNTS_KEY = "l2m.counts"  # file key-value metadata: the shard's rows, walks and pixel counts
-
-UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
-LABEL_MAP: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
-DEPTH_MM_PER_M = 1000.0  # depth is stored as uint16 millimetres, 0 = no reading
 
 COLUMNS: tuple[tuple[str, pa.DataType, str], ...] = (
     ("walk_id", pa.string(), "walk id, e.g. m0007-w0003"),
@@ -89,15 +86,6 @@ def shard_schema(width: int, height: int, K: Sequence[float], label_config: dict
         "l2m.label_config": json.dumps(label_config, sort_keys=True),
     }
     return pa.schema([pa.field(name, dtype) for name, dtype, _ in COLUMNS], metadata=metadata)
-
-
-def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres (0 or non-finite = no reading) -> uint16 millimetres, little-endian, rounded, saturating."""
-    mm = np.multiply(depth_m, np.float32(DEPTH_MM_PER_M), dtype=np.float32)
-    mm += np.float32(0.5)  # round half up by truncation below
-    np.fmax(mm, np.float32(0.0), out=mm)  # fmax also turns NaN into 0
-    np.fmin(mm, np.float32(np.iinfo(np.uint16).max), out=mm)  # and inf into 65535
-    return mm.astype("<u2")
 
 
 def _binary(rows: np.ndarray) -> pa.BinaryArray:
@@ -317,7 +305,7 @@ def decode_table(table: pa.Table, width: int, height: int) -> dict[str, np.ndarr
             data = np.frombuffer(column.buffers()[2], dtype=np.uint8, count=n * size, offset=int(offsets[0]) if n else 0)
             array = data.view(dtypes[name]).reshape((n, *shapes[name]))
             if name == "depth":
-                array = array.astype(np.float32) * np.float32(1.0 / DEPTH_MM_PER_M)
+                array = depth_from_mm(array)
             elif name == "gt_navigability":
                 array = array.astype(bool)
             out[name] = array

@@ -32,7 +32,6 @@ from l2m.sim.types import ACTIONS
 
 LOG_EPOCH_NS = 1_700_000_000 * 10**9  # fixed epoch of every log (2023-11-14T22:13:20Z) [ns]
 STEP_NS = 100_000_000  # one step = 0.1 s of simulated time [ns]
-DEPTH_MM_PER_M = 1000.0  # /camera/depth is 16UC1 millimetres; 0 = no reading
 
 WORLD_FRAME = "world"
 AGENT_FRAME = "agent"  # estimated (odometry) pose
@@ -40,7 +39,7 @@ AGENT_TRUE_FRAME = "agent_true"  # ground truth pose
 CAMERA_FRAME = "camera"
 
 RGB = "/camera/rgb"
-DEPTH = "/camera/depth"
+DEPTH = "/camera/depth"  # 16UC1 millimetres, 0 = no reading (the rule: l2m.datasets.encoding.depth_to_mm)
 CALIBRATION = "/camera/calibration"
 TF = "/tf"
 ODOMETRY = "/agent/odometry"

@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
+from .encoding import rgbd_input
 from .shards import DatasetInfo, decode_table, open_dataset
 
 MIX_UNITS = 4  # row groups a worker shuffles together (~20 MB each at 96x72)
@@ -36,7 +37,7 @@ class ShardDataset(IterableDataset):
     shuffle: seeded per-epoch order of units and of rows; False reads in manifest order
     seed: base seed of the order (the epoch is mixed in, see :meth:`set_epoch`)
 
-    Yields ``{"rgbd": float32 (4, H, W) r, g, b in [0, 1] and depth [m],
+    Yields ``{"rgbd": float32 (4, H, W) r, g, b in [0, 1] and depth [m] (:func:`~l2m.datasets.encoding.rgbd_input`),
     "label": uint8 (H, W), "weight": float32 (H, W), "gt": uint8 (H, W)}``.
     """
 
@@ -94,12 +95,8 @@ class ShardDataset(IterableDataset):
 
 
 def _to_tensors(frames: dict, row: int) -> dict[str, torch.Tensor]:
-    rgbd = np.empty((4, *frames["label"].shape[1:]), dtype=np.float32)  # (4, H, W)
-    rgbd[:3] = frames["rgb"][row].transpose(2, 0, 1)
-    rgbd[:3] *= np.float32(1.0 / 255.0)
-    rgbd[3] = frames["depth"][row]
     return {
-        "rgbd": torch.from_numpy(rgbd),
+        "rgbd": torch.from_numpy(rgbd_input(frames["rgb"][row], frames["depth"][row], channels_first=True)),
         "label": torch.from_numpy(frames["label"][row].copy()),
         "weight": torch.from_numpy(frames["weight"][row].copy()),
         "gt": torch.from_numpy(frames["gt_navigability"][row].astype(np.uint8)),

@@ -1,4 +1,4 @@
-"""Walk logs: one MCAP file holds one map's block of walks, logged back to back (DESIGN.md §4).
+"""Walk logs: one MCAP file holds one map's block of walks, logged back to back (docs/design.md §4).
 
 Writing: :class:`WalkLogWriter` (a context manager) logs each walk's frames with
 the topics of :mod:`l2m.datasets.topics`; a chunk is closed every few frames and at
@@ -28,6 +28,7 @@ from l2m.sim.world import WorldMap
 import l2m
 
 from . import topics as T
+from .encoding import depth_from_mm
 from .errors import LogError, TruncatedLogWarning
 from .mcap import codec, scene
 from .mcap.reader import LogStream, open_stream, read_summary
@@ -314,7 +315,7 @@ class _WalkAssembler:
             step=int(fb["step"]),
             log_time_ns=t_ns,
             rgb=images[T.RGB],
-            depth=codec.depth_metres(images[T.DEPTH]),
+            depth=depth_from_mm(images[T.DEPTH]),
             pose=codec.decode_pose(msgs[T.ODOMETRY][0]),
             action=action,
             feedback=Feedback(damage=float(fb["damage"]), bump=bool(fb["bump"]), health=float(fb["health"])),

@@ -1,6 +1,6 @@
 """Networks, loss, metrics and inference for per-pixel navigability (tensors in, tensors out; no files but checkpoints)."""
 
-from .inference import CHECKPOINT_FORMAT, fuse_batch_norm, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
+from .inference import CHECKPOINT_FORMAT, fuse_batch_norm, load_model, model_from_checkpoint, predict, read_checkpoint
 from .loss import masked_bce, masked_bce_terms
 from .metrics import SegmentationCounts
 from .precision import DTYPES, autocast, cpu_has_native_bf16, resolve_dtype
@@ -27,5 +27,4 @@ __all__ = [
     "predict",
     "read_checkpoint",
     "resolve_dtype",
-    "rgbd_from_observation",
 ]

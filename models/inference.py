@@ -24,7 +24,6 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from .unet import ARCHS, IN_CHANNELS, BasicBlock, ModelError, RGBDNet, build_model
 
 CHECKPOINT_FORMAT = "l2m.navigability-checkpoint/1"
-DEPTH_SCALE = 1000.0  # depth is stored in shards as uint16 millimetres; inputs use the same quantisation
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
@@ -79,24 +78,6 @@ def load_model(path: str | os.PathLike, *, fuse: bool = False) -> RGBDNet:
     return model.to(memory_format=torch.channels_last)
 
 
-def rgbd_from_observation(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """Build the network input ``(H, W, 4)`` float32 from an observation.
-
-    rgb: (H, W, 3) uint8; depth: (H, W) horizontal range [m]. Depth is rounded
-    to millimetres, clipped to the uint16 range and non-finite values set to 0
-    ("no reading"), exactly as the shards store it, so inference sees what
-    training saw.
-    """
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
-        raise ModelError(f"expected rgb (H, W, 3) and depth (H, W), got {rgb.shape} and {depth.shape}")
-    depth = np.where(np.isfinite(depth), depth, 0.0)
-    depth_mm = np.clip(np.rint(depth * DEPTH_SCALE), 0, np.iinfo(np.uint16).max)
-    out = np.empty(depth.shape + (IN_CHANNELS,), dtype=np.float32)
-    out[..., :3] = rgb.astype(np.float32) / 255.0
-    out[..., 3] = depth_mm / DEPTH_SCALE
-    return out
-
-
 @overload
 def predict(model: RGBDNet, rgbd: np.ndarray) -> np.ndarray: ...
 @overload
@@ -108,7 +89,9 @@ def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | tor
 
     Tensors are channels-first: ``(N, 4, H, W)`` -> ``(N, H, W)``, ``(4, H, W)`` -> ``(H, W)``.
     NumPy arrays are channels-last, as images are: ``(N, H, W, 4)`` -> ``(N, H, W)``,
-    ``(H, W, 4)`` -> ``(H, W)``. Any H, W works. The model is run in eval mode
+    ``(H, W, 4)`` -> ``(H, W)``. Any H, W works. The input is built by the caller,
+    with ``l2m.datasets.encoding.rgbd_input`` (the encoding training saw;
+    ``models`` does not import ``datasets``). The model is run in eval mode
     (its previous mode is restored) without autograd.
     """
     as_numpy = isinstance(rgbd, np.ndarray)

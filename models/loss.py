@@ -1,6 +1,6 @@
 """The training loss: binary cross-entropy over the self-supervised labels only.
 
-Labels (the shard contract): 0 unknown, 1 navigable, 2 non-navigable. The
+Labels (the shard contract, ``l2m.datasets.encoding``): 0 unknown, 1 navigable, 2 non-navigable. The
 network predicts P(non-navigable), so navigable pixels have target 0 and
 non-navigable ones target 1. Unknown pixels are masked out by ``torch.where``
 (not by multiplying with a zero weight), so they add exactly nothing to the
@@ -12,7 +12,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
+# models does not import datasets: the label values of l2m.datasets.encoding, checked equal by tests/test_encoding.py
+NAVIGABLE, NON_NAVIGABLE = 1, 2
 
 
 def masked_bce_terms(logits: torch.Tensor, label: torch.Tensor, weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

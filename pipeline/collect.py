@@ -1,4 +1,4 @@
-"""Stage 1, collect: self-supervised walks in the sim, logged to Foxglove-ready MCAP (DESIGN.md §4, §5, §12).
+"""Stage 1, collect: self-supervised walks in the sim, logged to Foxglove-ready MCAP (docs/design.md §4, §5, §12).
 
     report = collect(CollectConfig(maps="0-3", walks_per_map=8), "runs/collect")
 

@@ -1,4 +1,4 @@
-"""evaluate: the planner stack with and without affordance maps, on held-out maps (DESIGN.md §9).
+"""evaluate: the planner stack with and without affordance maps, on held-out maps (docs/design.md §9).
 
     report = evaluate(EvalConfig(), "runs/train/best.pt", "runs/eval")
 
@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import pyastar2d
+from l2m.datasets.encoding import rgbd_input
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.replay_log import ReplayWriter
 from l2m.datasets.walk_log import WalkEvent
@@ -325,7 +326,7 @@ class _Recorder:
 
 
 def _segmentation(unit: Unit) -> dict[str, Any]:
-    from l2m.models.inference import predict, rgbd_from_observation
+    from l2m.models.inference import predict
 
     config = unit.config
     world = generate_map(unit.map_seed)
@@ -337,7 +338,7 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
         for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
             obs, _, info = env.step(int(rng.integers(3)))
-        pred = predict(model, rgbd_from_observation(obs.rgb, obs.depth)) > 0.5  # non-navigable
+        pred = predict(model, rgbd_input(obs.rgb, obs.depth)) > 0.5  # non-navigable
         truth = ~info.navigability
         tp += int((pred & truth).sum())
         fp += int((pred & ~truth).sum())

@@ -1,4 +1,4 @@
-"""Stage 2, label: MCAP walk logs -> Parquet shards of back-projected partial labels (DESIGN.md §5, §6, §12).
+"""Stage 2, label: MCAP walk logs -> Parquet shards of back-projected partial labels (docs/design.md §5, §6, §12).
 
     report = label(LabelConfig(), "runs/logs", "runs/dataset", workers=2)
 

@@ -11,10 +11,8 @@ import math
 
 import numpy as np
 import pytest
+from l2m.datasets.encoding import NAVIGABLE, NON_NAVIGABLE, UNKNOWN
 from l2m.pipeline.labels.backproject import (
-    NAVIGABLE,
-    NON_NAVIGABLE,
-    UNKNOWN,
     LabelConfig,
     LabelPoints,
     label_frames,

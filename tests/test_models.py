@@ -18,7 +18,6 @@ from l2m.models import (
     masked_bce,
     predict,
     read_checkpoint,
-    rgbd_from_observation,
 )
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -158,15 +157,6 @@ def test_predict_accepts_batches_single_frames_and_numpy_images() -> None:
     assert predict(model, batch.permute(0, 2, 3, 1).numpy()).shape == (3, 48, 64)
     with pytest.raises(ModelError, match="expected"):
         predict(model, torch.rand(3, 48, 64))
-
-
-def test_rgbd_from_observation_matches_the_shard_encoding() -> None:
-    rgb = np.full((2, 3, 3), 255, dtype=np.uint8)
-    depth = np.array([[1.2344, np.inf, -1.0], [np.nan, 70.0, 0.0005]], dtype=np.float32)
-    rgbd = rgbd_from_observation(rgb, depth)
-    assert rgbd.shape == (2, 3, 4) and rgbd.dtype == np.float32
-    assert np.all(rgbd[..., :3] == 1.0)
-    np.testing.assert_allclose(rgbd[..., 3], [[1.234, 0.0, 0.0], [0.0, 65.535, 0.0]], atol=1e-6)
 
 
 def save_checkpoint(path, model) -> None:

@@ -26,11 +26,11 @@ from l2m.sim.world import (
 )
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from ..encoding import depth_to_mm
 from ..topics import (
     AGENT_FRAME,
     AGENT_TRUE_FRAME,
     CAMERA_FRAME,
-    DEPTH_MM_PER_M,
     JSON_SCHEMAS,
     OPTICAL_ROTATION,
     PROTO_CLASSES,
@@ -184,11 +184,8 @@ class MessageEncoder:
         return self._rgb.encode(np.ascontiguousarray(rgb, np.uint8).tobytes(), self._stamp_of(t_ns))
 
     def depth(self, depth: np.ndarray, t_ns: int) -> bytes:
-        """(H, W) float32 metres -> RawImage 16UC1 millimetres (rounded, saturating at 65.535 m)."""
-        mm = depth * np.float32(DEPTH_MM_PER_M)
-        mm += np.float32(0.5)  # round to nearest; depth is never negative
-        np.minimum(mm, np.float32(65535.0), out=mm)
-        return self._depth.encode(mm.astype("<u2").tobytes(), self._stamp_of(t_ns))
+        """(H, W) float32 metres -> RawImage 16UC1 millimetres (:func:`l2m.datasets.encoding.depth_to_mm`)."""
+        return self._depth.encode(depth_to_mm(depth).tobytes(), self._stamp_of(t_ns))
 
     def navigability(self, navigable: np.ndarray, t_ns: int) -> bytes:
         """(H, W) bool -> RawImage mono8, 255 = navigable."""
@@ -281,11 +278,6 @@ def image_array(msg: RawImage) -> np.ndarray:
     if msg.encoding == "mono8":
         return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width)
     raise ValueError(f"unsupported image encoding {msg.encoding!r}")
-
-
-def depth_metres(depth_mm: np.ndarray) -> np.ndarray:
-    """16UC1 millimetres -> float32 metres (0 stays 0 = no reading)."""
-    return depth_mm.astype(np.float32) * np.float32(1.0 / DEPTH_MM_PER_M)
 
 
 def decode_pose(data: bytes) -> tuple[float, float, float]:

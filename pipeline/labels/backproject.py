@@ -1,4 +1,4 @@
-"""Self-supervised navigability labels by back-projection (DESIGN.md §5; Qi et al. 2020, §3.1, appendix A.1.3).
+"""Self-supervised navigability labels by back-projection (docs/design.md §5; Qi et al. 2020, §3.1, appendix A.1.3).
 
 A walk leaves behind a few labelled points on the floor, in the odometry frame
 (the agent's estimated poses; it never sees the true ones):
@@ -36,10 +36,8 @@ import functools
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+from l2m.datasets.encoding import NAVIGABLE, NON_NAVIGABLE
 from l2m.sim.camera import PinholeCamera, camera_to_world
-
-UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
-LABEL_NAMES: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
 
 FRAMES_PER_CHUNK = 16  # frames lifted at once: bounds the working memory of long walks
 PAIRS_PER_BLOCK = 1 << 18  # (pixel, point) distances computed at once

@@ -4,8 +4,9 @@ Every agent sees only what a robot would: the observation (rgb, depth, the
 noisy odometry pose) and the feedback of its last action. It builds its own
 :class:`~l2m.pipeline.nav.mapping.GlobalMap` at the estimated pose. The affordance
 variants also call ``affordance(rgbd) -> P(non-navigable)`` on every frame, where
-``rgbd`` is (H, W, 4) float32 with r, g, b in [0, 1] and depth in metres (the
-training input), so the learned model, or in tests a perfect mask, plugs in.
+``rgbd`` is (H, W, 4) float32 with r, g, b in [0, 1] and depth in metres, built by
+:func:`l2m.datasets.encoding.rgbd_input` exactly as training frames are, so the
+learned model, or in tests a perfect mask, plugs in.
 
 For replays, each agent exposes its map (``map``, ``cost_map``), its current
 ``path`` (world xy) and ``goal``, and the last ``affordance_map`` it predicted.
@@ -19,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from l2m.datasets.encoding import rgbd_input
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import ACTIONS, LEFT, Feedback, Observation
 
@@ -50,12 +52,6 @@ class AgentConfig:
     def __post_init__(self) -> None:
         if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.goal_tolerance <= 0:
             raise ValueError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
-
-
-def rgbd_input(obs: Observation) -> np.ndarray:
-    """(H, W, 4) float32: r, g, b in [0, 1] and depth [m], the affordance model's input."""
-    rgb = obs.rgb.astype(np.float32) * np.float32(1.0 / 255.0)
-    return np.concatenate([rgb, obs.depth.astype(np.float32)[..., None]], axis=-1)
 
 
 class MappingAgent(abc.ABC):
@@ -105,7 +101,7 @@ class MappingAgent(abc.ABC):
     def _observe(self, obs: Observation) -> None:
         p = None
         if self.affordance is not None:
-            p = np.asarray(self.affordance(rgbd_input(obs)), dtype=np.float32)
+            p = np.asarray(self.affordance(rgbd_input(obs.rgb, obs.depth)), dtype=np.float32)
             if p.shape != obs.depth.shape:
                 raise ValueError(f"{self.name}: affordance returned shape {p.shape}, expected {obs.depth.shape}")
             if not np.isfinite(p).all():

@@ -1,4 +1,4 @@
-"""The self-supervised walk of DESIGN.md §5: a random goal inside the first view, then straight at it.
+"""The self-supervised walk of docs/design.md §5: a random goal inside the first view, then straight at it.
 
 As in the paper (Qi et al. 2020, §3.1 and §4.1): "the agent is initialized at a
 random location and orientation ... selects a nearby point and attempts to

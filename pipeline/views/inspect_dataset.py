@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from l2m.datasets.encoding import LABEL_NAMES
 from l2m.datasets.shards import (
-    LABEL_MAP,
     label_quality,
     open_dataset,
     read_counts,
@@ -37,7 +37,7 @@ class DatasetSummary:
     def lines(self) -> list[str]:
         """A human-readable report."""
         total = max(1, sum(self.label_pixels))
-        balance = ", ".join(f"{LABEL_MAP[v]} {100.0 * n / total:.2f}%" for v, n in enumerate(self.label_pixels))
+        balance = ", ".join(f"{LABEL_NAMES[v]} {100.0 * n / total:.2f}%" for v, n in enumerate(self.label_pixels))
         labelled = self.label_pixels[1] + self.label_pixels[2]
         quality = ", ".join(f"{k} {'n/a' if v is None else f'{v:.3f}'}" for k, v in self.quality.items())
         return [

@@ -12,7 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.parquet as pq
-from l2m.datasets.shards import NAVIGABLE, NON_NAVIGABLE, decode_table, open_dataset
+from l2m.datasets.encoding import NAVIGABLE, NON_NAVIGABLE
+from l2m.datasets.shards import decode_table, open_dataset
 
 SCALE = 4  # upscaling of each panel (nearest neighbour: labels stay crisp)
 ALPHA = 0.55  # opacity of the label colours
