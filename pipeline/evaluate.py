@@ -371,7 +371,8 @@ def learned_samples(config: EvalConfig, checkpoint: dict | None, rl_paths: dict[
     )
     for agent in agents:
         if agent.endswith("+affordance") and checkpoint is not None:
-            out[agent] = {"learned": "affordance model", "samples": int(checkpoint["train_frames"]), "unit": "labelled frames"}
+            frames = checkpoint.get("train_frames")  # None for a checkpoint made outside train
+            out[agent] = {"learned": "affordance model", "samples": frames, "unit": "labelled frames"}
         elif agent in rl_paths:
             from .rl.agent import model_samples
 

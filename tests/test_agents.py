@@ -63,6 +63,8 @@ def test_same_seed_same_actions(name):
 
 def test_make_agent_refuses_unknown_names_and_missing_models():
     with pytest.raises(ValueError, match="unknown agent"):
+        make_agent("human")
+    with pytest.raises(ValueError, match="needs a PPO model"):
         make_agent("ppo")
     with pytest.raises(ValueError, match="needs an affordance"):
         make_agent("frontier+affordance")

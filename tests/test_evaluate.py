@@ -123,7 +123,7 @@ def test_tiny_evaluation_writes_report_plots_replays_and_resumes(tmp_path, tiny_
 
 def test_bad_settings_are_refused_in_one_line(tmp_path):
     with pytest.raises(EvaluateError, match="unknown agent"):
-        EvalConfig(exploration_agents=("ppo",))
+        EvalConfig(exploration_agents=("human",))
     with pytest.raises(EvaluateError, match="needs a model|need a model"):
         evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
     with pytest.raises(Exception, match="no such checkpoint"):

@@ -14,6 +14,9 @@ Keys of the report (all numbers are plain JSON):
   over ``frontier``, explored area) and ``navigation_success_ratio``
   (``nav+affordance`` over ``nav``, success rate over all maps) at the top level.
   A ratio over a baseline of 0 is ``null``.
+- ``samples[agent]`` (added by evaluate): what an agent's learned part consumed,
+  ``learned``, ``samples`` and their ``unit`` (the affordance model's labelled
+  training frames, a PPO policy's env steps).
 """
 
 from __future__ import annotations
@@ -195,7 +198,8 @@ def write_markdown(report: dict[str, Any]) -> str:
     if report.get("samples"):
         lines += ["## Samples consumed by the learned parts", "", "| agent | learned part | samples |", "|---|---|---|"]
         for agent, row in report["samples"].items():
-            lines.append(f"| {agent} | {row['learned']} | {row['samples']:,} {row['unit']} |")
+            samples = "n/a" if row["samples"] is None else f"{row['samples']:,} {row['unit']}"
+            lines.append(f"| {agent} | {row['learned']} | {samples} |")
         lines.append("")
     if report["segmentation"]:
         lines += ["## Segmentation (non-navigable class, P > 0.5, against ground truth)", ""]
