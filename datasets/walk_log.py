@@ -31,6 +31,7 @@ from . import topics as T
 from .errors import LogError, TruncatedLogWarning
 from .mcap import codec, scene
 from .mcap.reader import LogStream, open_stream, read_summary
+from .mcap.tee import Mirror, TeeWriter
 from .mcap.writer import ChunkedMcapWriter
 
 METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version
@@ -100,6 +101,7 @@ class WalkLogWriter:
     map_seed, config: recorded in the ``l2m`` metadata with the code version
     world: the map, for the static ``/gt/scene`` logged with the first walk (None: no scene)
     flush_every: close a chunk after this many frames (a killed writer loses at most these)
+    mirror: also hand every schema, channel and message to this (the live view), see :mod:`l2m.datasets.mcap.tee`
     """
 
     def __init__(
@@ -111,6 +113,7 @@ class WalkLogWriter:
         config: dict,
         world: WorldMap | None = None,
         flush_every: int = 8,
+        mirror: Mirror | None = None,
     ) -> None:
         if flush_every < 1:
             raise ValueError(f"flush_every must be >= 1, got {flush_every}")
@@ -123,6 +126,8 @@ class WalkLogWriter:
         # zstd level 1: walk logs are dominated by noisy 16-bit depth, which level 1 compresses
         # 1.4x faster than mcap's level 3 for ~5 % more bytes (sim frames at 96x72).
         self._writer = ChunkedMcapWriter(self._file, zstd_level=1)
+        if mirror is not None:
+            self._writer = TeeWriter(self._writer, mirror)
         self._writer.start(profile="", library=LIBRARY)
         self._writer.add_metadata(
             METADATA_NAME,
@@ -133,6 +138,8 @@ class WalkLogWriter:
         self._unflushed = 0
         self._walk_id: str | None = None
         self._walk_index = 0
+        self._frame_step: int | None = None  # a frame begun and not yet ended (see begin_frame)
+        self._frame_monsters: np.ndarray | None = None
         self.counts = {"walks": 0, "frames": 0} | {kind: 0 for kind in T.EVENT_KINDS if kind != "start"}
         self._finished = False
 
@@ -183,11 +190,19 @@ class WalkLogWriter:
     ) -> None:
         """Log one frame: what the agent sensed, the feedback of its last action, the action it takes next
         (None ends the walk), the frame's events, and the ground truth under ``/gt/``."""
+        self.begin_frame(step, obs, feedback, info)
+        self.end_frame(action, events)
+
+    def begin_frame(self, step: int, obs: Observation, feedback: Feedback, info: StepInfo) -> None:
+        """The first half of :meth:`write_frame`: the frame's messages up to its action.
+
+        Teleop logs a frame in two halves, so that a mirror shows the frame
+        before the person chooses the action that ends it.
+        """
         if self._walk_id is None:
             raise RuntimeError("write_frame before begin_walk")
-        for event in events:
-            if event.kind not in T.EVENT_KINDS[1:]:  # "start" is begin_walk's
-                raise ValueError(f"event kind must be one of {', '.join(T.EVENT_KINDS[1:])}, got {event.kind!r}")
+        if self._frame_step is not None:
+            raise RuntimeError("begin_frame twice without end_frame")
         t = self.log_time_ns
         enc = self._encoder
         self._add(T.RGB, t, enc.rgb(obs.rgb, t))
@@ -196,9 +211,20 @@ class WalkLogWriter:
         self._add(T.TF, t, enc.transforms(obs.odometry, info.true_pose, t))
         self._add(T.ODOMETRY, t, enc.pose(obs.odometry, t))
         self._add(T.FEEDBACK, t, codec.feedback_json(self._walk_id, step, feedback.damage, feedback.bump, feedback.health))
+        self._frame_step, self._frame_monsters = step, info.monsters
+
+    def end_frame(self, action: int | None, events: Sequence[WalkEvent] = ()) -> None:
+        """The second half of :meth:`write_frame`: the action (None ends the walk), the monsters, the events."""
+        if self._frame_step is None:
+            raise RuntimeError("end_frame without begin_frame")
+        for event in events:
+            if event.kind not in T.EVENT_KINDS[1:]:  # "start" is begin_walk's
+                raise ValueError(f"event kind must be one of {', '.join(T.EVENT_KINDS[1:])}, got {event.kind!r}")
+        t = self.log_time_ns
         if action is not None:
-            self._add(T.ACTION, t, codec.action_json(self._walk_id, step, action))
-        self._add(T.MONSTERS, t, enc.monsters(info.monsters, t))
+            self._add(T.ACTION, t, codec.action_json(self._walk_id, self._frame_step, action))
+        self._add(T.MONSTERS, t, self._encoder.monsters(self._frame_monsters, t))
+        self._frame_step, self._frame_monsters = None, None
         for event in events:
             self._event(t, event)
             self.counts[event.kind] += 1

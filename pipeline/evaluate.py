@@ -201,20 +201,95 @@ def shortest_safe_path_length(world, start: tuple[float, float], goal: tuple[flo
     return float(np.hypot(*np.diff(pts, axis=0).T).sum() * GRID_RES)
 
 
-def run_unit(unit: Unit) -> dict[str, Any]:
-    """Run one unit unless its result exists; return the result (the executor's ``fn``)."""
+def run_unit(unit: Unit, live=None) -> dict[str, Any]:
+    """Run one unit unless its result exists; return the result (the executor's ``fn``).
+
+    live: a :class:`~l2m.pipeline.live.LiveServer` that streams the episode's replay as it is written
+    """
     path = unit.result_path()
     if path.exists():
         return json.loads(path.read_text())
     if unit.task == "segmentation":
         result = _segmentation(unit)
     else:
-        result = _episode(unit)
+        result = _episode(unit, live)
     write_json_atomic(path, result)
     return result
 
 
-def _episode(unit: Unit) -> dict[str, Any]:
+class EpisodeScore:
+    """The scorer of one episode, from ground truth (the agent never reads it); every episode's result comes from here.
+
+    Coverage is the floor area [m²] the centre scanline has observed, on a map
+    built at the *true* pose; damage, bumps and distance travelled [m] are
+    summed per step; a navigation episode ends when the true pose comes within
+    ``success_radius`` of the goal, an exploration one when the damage reaches
+    ``exploration_max_damage``.
+    """
+
+    def __init__(self, config: EvalConfig, task: str, world, camera, info) -> None:
+        self.config, self.task, self.world, self.camera = config, task, world, camera
+        self.map = GlobalMap(config.agent.map, info.true_pose[:2])
+        self.damage, self.travelled, self.bumps = 0.0, 0.0, 0
+        self.reached_at: int | None = None
+        self.damage_at_goal: float | None = None
+        self.curve: list[float] = []
+
+    def observe(self, obs, info, sample: bool) -> None:
+        """Add a frame's depth at the true pose; ``sample``: append the explored area to the coverage curve."""
+        self.map.integrate(obs.depth, info.true_pose, self.camera)
+        if sample:
+            self.curve.append(round(self.map.explored_area(), 3))
+
+    def moved(self, prev_pose, feedback, info, step: int) -> bool:
+        """Count one step's outcome (``step``: steps taken so far); True when the episode ends with it."""
+        self.travelled += math.hypot(info.true_pose[0] - prev_pose[0], info.true_pose[1] - prev_pose[1])
+        self.damage += feedback.damage
+        self.bumps += int(feedback.bump)
+        gx, gy = self.world.nav_goal
+        if self.task == "navigation" and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= self.config.success_radius:
+            self.reached_at, self.damage_at_goal = step, self.damage
+            return True
+        return self.task == "exploration" and self.damage >= self.config.exploration_max_damage
+
+    def result(self, *, agent: str, map_seed: int, run: int, seed: int, steps: int, agent_map_area: float) -> dict[str, Any]:
+        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated)."""
+        result = {
+            "task": self.task,
+            "agent": agent,
+            "map_seed": map_seed,
+            "run": run,
+            "seed": seed,
+            "split": hazard_split(self.world),
+            "steps": steps,
+            "damage": round(self.damage, 3),
+            "bumps": self.bumps,
+            "explored_area": round(self.map.explored_area(), 3),
+            "agent_map_area": round(agent_map_area, 3),
+            "travelled": round(self.travelled, 3),
+        }
+        if self.task == "navigation":
+            result |= {
+                "reached": self.reached_at is not None,
+                "reached_at": self.reached_at,
+                "damage_at_goal": None if self.damage_at_goal is None else round(self.damage_at_goal, 3),
+                "shortest_path": round(shortest_safe_path_length(self.world, self.world.start[:2], self.world.nav_goal), 3),
+            }
+        else:
+            result["coverage_curve"] = self.curve
+        return result
+
+
+def open_replay(stack: contextlib.ExitStack, unit: Unit, env: Env, world, seed: int, live=None, **extra) -> ReplayWriter:
+    """The unit's replay writer, written under a temporary name and renamed when ``stack`` closes cleanly."""
+    tmp = stack.enter_context(atomic_path(unit.replay_path()))
+    meta = {"task": unit.task, "agent": unit.agent, "run": unit.run, "seed": seed, "eval": unit.config.to_json()} | extra
+    if live is not None:
+        live.new_episode()
+    return stack.enter_context(ReplayWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=meta, world=world, mirror=live))
+
+
+def _episode(unit: Unit, live=None) -> dict[str, Any]:
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
@@ -224,70 +299,40 @@ def _episode(unit: Unit) -> dict[str, Any]:
     agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
-    scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
+    score = EpisodeScore(config, unit.task, world, env.camera, info)
     steps = config.navigation_steps if navigation else config.exploration_steps
-    damage, travelled, bumps, reached_at, damage_at_goal, curve = 0.0, 0.0, 0, None, None, []
     feedback = Feedback(0.0, False, config.env.health)
     with contextlib.ExitStack() as stack:
         recorder = None
         if config.replays:
-            tmp = stack.enter_context(atomic_path(unit.replay_path()))
-            meta = {"task": unit.task, "agent": unit.agent, "run": unit.run, "seed": seed, "eval": config.to_json()}
-            writer = stack.enter_context(ReplayWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=meta, world=world))
-            recorder = _Recorder(writer, config, (*world.nav_goal, 0.0) if navigation else None, unit.run)
+            writer = open_replay(stack, unit, env, world, seed, live)
+            recorder = EpisodeRecorder(writer, config, (*world.nav_goal, 0.0) if navigation else None, unit.run)
         for step in range(steps):
-            scorer.integrate(obs.depth, info.true_pose, env.camera)
-            if step % config.coverage_every == 0:
-                curve.append(round(scorer.explored_area(), 3))
+            score.observe(obs, info, sample=step % config.coverage_every == 0)
             action = agent.act(obs, feedback if step else None)
             if recorder is not None:
                 recorder.frame(step, obs, feedback, info, action, agent)
             prev = info.true_pose
             obs, feedback, info = env.step(action)
-            travelled += math.hypot(info.true_pose[0] - prev[0], info.true_pose[1] - prev[1])
-            damage += feedback.damage
-            bumps += int(feedback.bump)
+            ended = score.moved(prev, feedback, info, step + 1)
             if recorder is not None:
                 recorder.events(step + 1, feedback)
-            gx, gy = world.nav_goal
-            if navigation and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= config.success_radius:
-                reached_at, damage_at_goal = step + 1, damage
-                break
-            if not navigation and damage >= config.exploration_max_damage:
+            if ended:
                 break
         last = step + 1
-        scorer.integrate(obs.depth, info.true_pose, env.camera)
+        score.observe(obs, info, sample=False)
         if recorder is not None:
-            recorder.finish(last, obs, feedback, info, agent, "reached" if reached_at is not None else "timeout")
-    result = {
-        "task": unit.task,
-        "agent": unit.agent,
-        "map_seed": unit.map_seed,
-        "run": unit.run,
-        "seed": seed,
-        "split": hazard_split(world),
-        "steps": last,
-        "damage": round(damage, 3),
-        "bumps": bumps,
-        "explored_area": round(scorer.explored_area(), 3),
-        "agent_map_area": round(agent.map.explored_area(), 3),
-        "travelled": round(travelled, 3),
-    }
-    if navigation:
-        result |= {
-            "reached": reached_at is not None,
-            "reached_at": reached_at,
-            "damage_at_goal": None if damage_at_goal is None else round(damage_at_goal, 3),
-            "shortest_path": round(shortest_safe_path_length(world, world.start[:2], world.nav_goal), 3),
-        }
-    else:
-        result["coverage_curve"] = curve
-    return result
+            recorder.finish(last, obs, feedback, info, agent, "reached" if score.reached_at is not None else "timeout")
+    return score.result(agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area())
 
 
-class _Recorder:
+class EpisodeRecorder:
     """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map at most every ``costmap_every`` steps, the events in between."""
+    the cost map at most every ``costmap_every`` steps, the events in between.
+
+    A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
+    (the action); teleop shows the begun frame while the person decides.
+    """
 
     def __init__(self, writer: ReplayWriter, config: EvalConfig, goal: tuple | None, run: int) -> None:
         self.writer = writer
@@ -295,10 +340,12 @@ class _Recorder:
         self.writer.begin_walk(run, goal)
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
+        self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
         if step % self.config.replay_every == 0:
-            self._write(step, obs, feedback, info, action, agent)
+            self.begin(step, obs, feedback, info, agent)
+            self.end(action)
 
     def events(self, step: int, feedback) -> None:
         if feedback.damage > 0:
@@ -307,11 +354,12 @@ class _Recorder:
             self._pending.append(WalkEvent(step, "bump"))
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
-        self._pending.append(WalkEvent(step, kind))
+        """The last frame (cost map included), with the walk's end event ``kind``."""
         self._last_costmap = -(10**9)
-        self._write(step, obs, feedback, info, None, agent)
+        self.begin(step, obs, feedback, info, agent)
+        self.end(None, kind)
 
-    def _write(self, step, obs, feedback, info, action, agent: MappingAgent) -> None:
+    def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
         costmap = None
         if step - self._last_costmap >= self.config.costmap_every:
             self._last_costmap = step
@@ -320,7 +368,14 @@ class _Recorder:
             costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
         affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
         self.writer.write_nav(path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance)
-        self.writer.write_frame(step, obs, feedback, info, action, self._pending)
+        self.writer.begin_frame(step, obs, feedback, info)
+        self._step = step
+
+    def end(self, action: int | None, end_kind: str | None = None) -> None:
+        """End the begun frame with ``action`` (None: the walk's last frame, with the event ``end_kind``)."""
+        if end_kind is not None:
+            self._pending.append(WalkEvent(self._step, end_kind))
+        self.writer.end_frame(action, self._pending)
         self._pending = []
 
 
