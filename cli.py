@@ -16,6 +16,12 @@ app = typer.Typer(
 )
 
 
+LIVE_HELP = (
+    "stream to Foxglove (Open connection -> ws://localhost:PORT): PORT alone serves 127.0.0.1 (this machine only); "
+    "HOST:PORT with 0.0.0.0 or a LAN address shows it to your network, an explicit choice"
+)
+
+
 def fail(message: str) -> None:
     """Print a one-line error and exit non-zero."""
     typer.echo(f"error: {message}", err=True)
@@ -135,12 +141,15 @@ def evaluate(
     replays: bool = typer.Option(True, help="write one MCAP replay per episode"),
     replay_every: int = typer.Option(1, help="log every k-th step to the replays (~11 kB per logged step at 96x72)"),
     workers: int = typer.Option(1, help="processes (one episode per unit)"),
+    live: str = typer.Option(None, "--live", metavar="[HOST:]PORT", help=LIVE_HELP),
+    human: Path = typer.Option(None, "--human", help="a `play --out` directory: its results join the report as human rows"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.models.unet import ModelError
     from l2m.pipeline.evaluate import TASKS, EvalConfig, EvaluateError
     from l2m.pipeline.evaluate import evaluate as run_evaluate
+    from l2m.pipeline.live import LiveError
     from l2m.sim.maps import MapSpecError
 
     if task != "all" and task not in TASKS:
@@ -150,8 +159,8 @@ def evaluate(
             maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
             navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every,
         )
-        report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
-    except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
+        report = run_evaluate(config, model, out, workers=workers, quiet=quiet, live=live, human=human)
+    except (EvaluateError, ModelError, MapSpecError, LiveError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     seg = report["segmentation"].get("all")
@@ -160,6 +169,43 @@ def evaluate(
         typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
     if seg:
         typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command()
+def play(
+    map_seed: int = typer.Option(..., "--map", help="the map seed to play (test maps: 1000 on)"),
+    task: str = typer.Option("exploration", help="exploration or navigation"),
+    out: Path = typer.Option(Path("runs/human"), "--out", help="directory: episodes/ (result JSON, .actions) and replays/, as evaluate's"),
+    live: str = typer.Option(None, "--live", metavar="[HOST:]PORT", help=LIVE_HELP + "; play streams no ground truth"),
+    actions: Path = typer.Option(None, "--actions", help="drive from this file, one of forward/left/right a line (the scripted human)"),
+    turn_and_move: bool = typer.Option(False, "--turn-and-move", help="also accept forward+left / forward+right (scored as human+turn-and-move)"),
+    run: int = typer.Option(0, help="episode index: the same seed as the agents' run of this index"),
+    steps: int = typer.Option(None, help="command budget (default: evaluate's exploration 2000, navigation 1000 steps)"),
+    resolution: str = typer.Option("96x72", help="camera image WxH (the evaluation's, to be comparable)"),
+) -> None:
+    """Drive the agent yourself (the human baseline): from Foxglove's Teleop panel, the keyboard, or an action file."""
+    from dataclasses import replace
+
+    from l2m.pipeline.evaluate import EvalConfig, EvaluateError
+    from l2m.pipeline.live import LiveError
+    from l2m.pipeline.play import PlayConfig, PlayError
+    from l2m.pipeline.play import play as run_play
+
+    try:
+        protocol = EvalConfig(resolution=resolution, replay_every=1)
+        if steps is not None:
+            protocol = replace(protocol, **{"navigation_steps" if task == "navigation" else "exploration_steps": steps})
+        config = PlayConfig(map_seed=map_seed, task=task, run=run, turn_and_move=turn_and_move, protocol=protocol)
+        if live is None and actions is None:
+            typer.echo("keys: w/up forward, a/left left, d/right right" + (", q/e forward+left/right" if turn_and_move else "") + ", x end")
+        result = run_play(config, out, live=live, actions_file=actions, say=typer.echo)
+    except (PlayError, EvaluateError, LiveError, ValueError, OSError) as exc:
+        fail(str(exc))
+    area = f"explored {result['explored_area']:.1f} m²" if task == "exploration" else f"reached {result['reached']}"
+    typer.echo(
+        f"{result['agent']}: {result['human']['commands']} commands ({result['human']['ended']}), {area}, "
+        f"damage {result['damage']:.0f}; ignored client messages: {result['human']['rejected'] or 'none'}"
+    )
 
 
 @app.command()

@@ -29,6 +29,7 @@ finished units. The scorer reads ground truth; the agents never do.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import sys
@@ -442,9 +443,22 @@ def evaluate(
     *,
     workers: int = 1,
     quiet: bool = False,
+    live: str | None = None,
+    human: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+
+    live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
+    human: a ``cli.py play --out`` directory whose results join the report as ``human`` rows
+    """
     out = Path(out_dir)
+    if live is not None and (workers > 1 or not config.replays):
+        raise EvaluateError("--live streams one episode's replay at a time: it needs --workers 1 and replays on")
+    extra = []
+    if human is not None:
+        from .play import human_results
+
+        extra = human_results(config, human)
     if config.needs_model():
         if model_path is None:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
@@ -456,9 +470,16 @@ def evaluate(
     results = []
     threads = _torch_threads()
     try:
-        with stage_progress(quiet=quiet) as progress:
+        with contextlib.ExitStack() as stack, stage_progress(quiet=quiet) as progress:
+            fn = run_unit
+            if live is not None:
+                from .live import LiveServer
+
+                server = stack.enter_context(LiveServer(live))
+                fn = functools.partial(run_unit, live=server)
+                progress.console.print(f"live: Foxglove -> Open connection -> {server.url}")
             task = progress.add_task("evaluate", total=len(units), rate="")
-            for unit, result in run_units(run_unit, units, workers):
+            for unit, result in run_units(fn, units, workers):
                 results.append(result)
                 progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
     finally:
@@ -466,7 +487,7 @@ def evaluate(
             import torch
 
             torch.set_num_threads(threads)
-    report = aggregate(results, config)
+    report = aggregate(results + extra, config)
     report["model"] = model
     report["config"] = config.to_json()
     write_json_atomic(out / "report.json", report)

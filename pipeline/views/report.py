@@ -41,12 +41,17 @@ def _in(result: dict, split: str) -> bool:
     return split == "all" or result["split"] == split
 
 
+def _agents(results: list[dict], task: str, configured: tuple[str, ...]) -> list[str]:
+    """The configured agents, then any other agent with results (the ``human`` rows of ``evaluate --human``)."""
+    return list(configured) + sorted({r["agent"] for r in results if r["task"] == task} - set(configured))
+
+
 def _exploration(results: list[dict], config) -> dict:
     samples = math.ceil(config.exploration_steps / config.coverage_every)
     out: dict[str, dict] = {}
     for split in SPLITS:
         out[split] = {}
-        for agent in config.exploration_agents:
+        for agent in _agents(results, "exploration", config.exploration_agents):
             rs = [r for r in results if r["task"] == "exploration" and r["agent"] == agent and _in(r, split)]
             if not rs:
                 continue
@@ -80,7 +85,7 @@ def _navigation(results: list[dict], config) -> dict:
     budgets = list(config.damage_budgets)
     for split in SPLITS:
         out[split] = {}
-        for agent in config.navigation_agents:
+        for agent in _agents(results, "navigation", config.navigation_agents):
             rs = [r for r in results if r["task"] == "navigation" and r["agent"] == agent and _in(r, split)]
             if not rs:
                 continue

@@ -1,0 +1,314 @@
+"""play: a person drives the agent (the paper's human baseline, §4.1), scored by evaluate's scorer.
+
+    result = play(PlayConfig(map_seed=1000, task="exploration"), "runs/human", live="127.0.0.1:8765")
+
+The person sees what an agent sees: the camera, the depth, and a map built from
+those observations at the *estimated* pose (the :class:`HumanAgent`'s, the same
+mapper as every agent's), streamed live to Foxglove without any ground truth
+(see :mod:`l2m.pipeline.live`). Commands come from Foxglove (Teleop panel or a
+Publish panel), from the terminal keyboard, or from an action file (one of
+``forward``, ``left``, ``right`` a line; the scripted human), all through one
+:class:`~l2m.pipeline.live.CommandQueue`. One command is one step of the
+protocol's budget; with ``turn_and_move`` a command may also be
+``forward+left`` / ``forward+right``, run as a turn then a forward step of the
+sim, which the paper's humans could do at once: such a run is the agent
+``human+turn-and-move``, its own row in the report.
+
+Output, as evaluate's units: ``episodes/<task>/<agent>/mNNNN-rNN.json`` (the
+result, scored by :class:`~l2m.pipeline.evaluate.EpisodeScore`), ``.actions``
+beside it (the commands, replayable with ``actions_file``), and the MCAP replay
+under ``replays/``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from l2m.datasets.files import atomic_path, write_json_atomic
+from l2m.sim.env import Env
+from l2m.sim.mapgen import generate_map
+from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
+
+from .evaluate import EpisodeRecorder, EpisodeScore, EvalConfig, Unit, episode_seed, open_replay, relative_goal
+from .live import COMMANDS, END, TURN_AND_MOVE, CommandQueue, LiveServer
+from .nav.agents import MappingAgent
+
+REPUBLISH_S = 0.25  # while waiting for a command, the current frame and maps go out again this often [s]
+# what makes a human episode comparable with the agents' of an evaluation, per task
+PROTOCOL_KEYS = {
+    "exploration": ("exploration_steps", "exploration_max_damage", "coverage_every", "resolution", "monsters", "seed"),
+    "navigation": ("navigation_steps", "success_radius", "resolution", "monsters", "seed"),
+}
+_ENV_ACTIONS = {"forward": (FORWARD,), "left": (LEFT,), "right": (RIGHT,), "forward+left": (LEFT, FORWARD), "forward+right": (RIGHT, FORWARD)}
+
+
+class PlayError(ValueError):
+    """A bad play setting or input (one line, naming the problem)."""
+
+
+@dataclass(frozen=True)
+class PlayConfig:
+    """One human episode: the map, the task, the controls; the protocol is evaluate's (same budget, seed, camera)."""
+
+    map_seed: int = 1000
+    task: str = "exploration"  # exploration or navigation
+    run: int = 0  # episode index: the seed is the agents' run of the same index
+    turn_and_move: bool = False  # also accept forward+left / forward+right (the agent is then human+turn-and-move)
+    protocol: EvalConfig = field(default_factory=lambda: EvalConfig(replay_every=1))
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.task not in ("exploration", "navigation"):
+            problems.append(f"task must be exploration or navigation, got {self.task!r}")
+        if self.map_seed < 0 or self.run < 0:
+            problems.append("map seed and run must be >= 0")
+        if self.protocol.replay_every != 1:
+            problems.append("a human run is logged whole: protocol.replay_every must be 1")
+        if problems:
+            raise PlayError("invalid PlayConfig: " + "; ".join(problems))
+
+    @property
+    def agent(self) -> str:
+        return "human+turn-and-move" if self.turn_and_move else "human"
+
+    @property
+    def budget(self) -> int:
+        """Commands the person may give [steps]."""
+        return self.protocol.navigation_steps if self.task == "navigation" else self.protocol.exploration_steps
+
+
+class HumanAgent(MappingAgent):
+    """A person at the controls. Maps what it senses at its estimated pose like every agent; the person decides.
+
+    Navigation: ``goal`` is shown in the odometry frame, as a navigation agent holds it.
+    """
+
+    name = "human"
+
+    def reset(self, camera, start_odometry, goal=None) -> None:
+        super().reset(camera, start_odometry, goal)
+        if goal is not None:
+            x0, y0, th = start_odometry
+            fwd, left = goal
+            self.goal = (x0 + fwd * np.cos(th) - left * np.sin(th), y0 + fwd * np.sin(th) + left * np.cos(th))
+
+    def see(self, obs: Observation) -> None:
+        """Put this frame into the map (before the person decides, so the live map shows it)."""
+        self._observe(obs)
+
+    def _decide(self, obs, feedback) -> int:
+        raise RuntimeError("a person decides through the command queue, not act()")
+
+
+def read_actions(path: str | Path, turn_and_move: bool) -> list[str]:
+    """An action file: one command a line (blank lines and ``#`` comments skipped); PlayError naming the bad line."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PlayError(f"{path}: cannot read the action file ({exc})") from None
+    allowed = COMMANDS if turn_and_move else tuple(c for c in COMMANDS if c not in TURN_AND_MOVE)
+    commands = []
+    for number, line in enumerate(lines, 1):
+        command = line.split("#", 1)[0].strip()
+        if not command:
+            continue
+        if command not in allowed:
+            hint = " (turn-and-move needs --turn-and-move)" if command in TURN_AND_MOVE else ""
+            raise PlayError(f"{path}:{number}: {command!r} is not one of {', '.join(allowed)}{hint}")
+        commands.append(command)
+    return commands
+
+
+@contextlib.contextmanager
+def keyboard(commands: CommandQueue, turn_and_move: bool):
+    """The terminal fallback: w / up = forward, a / left = left, d / right = right, q / e = forward+left / +right
+    (with turn-and-move), x = end the episode. Only when stdin is a terminal; the terminal is restored on exit."""
+    if not sys.stdin.isatty():
+        yield False
+        return
+    import select
+    import termios
+    import tty
+
+    keys = {"w": "forward", "\x1b[A": "forward", "a": "left", "\x1b[D": "left", "d": "right", "\x1b[C": "right"}
+    if turn_and_move:
+        keys |= {"q": "forward+left", "e": "forward+right"}
+    fd = sys.stdin.fileno()
+    saved = termios.tcgetattr(fd)
+    stop = threading.Event()
+
+    def run() -> None:
+        while not stop.is_set():
+            if not select.select([fd], [], [], 0.1)[0]:
+                continue
+            key = os.read(fd, 8).decode(errors="replace")
+            if key in ("x", "\x03"):
+                commands.quit()
+            elif key in keys:
+                commands.offer(keys[key])
+
+    tty.setcbreak(fd)
+    thread = threading.Thread(target=run, name="keyboard", daemon=True)
+    thread.start()
+    try:
+        yield True
+    finally:
+        stop.set()
+        thread.join(timeout=1.0)
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+def play(
+    config: PlayConfig,
+    out_dir: str | Path,
+    *,
+    live: str | LiveServer | None = None,
+    actions_file: str | Path | None = None,
+    commands: CommandQueue | None = None,
+    say=print,
+) -> dict[str, Any]:
+    """Play one episode; write its result, its commands and its replay under ``out_dir``; return the result.
+
+    live: [HOST:]PORT of the Foxglove WebSocket server to start, or a running one (made with ``commands``)
+    commands: the queue a running ``live`` server feeds (default: a new one)
+    actions_file: drive from this file instead of a person (the episode ends when it runs out)
+    """
+    protocol = config.protocol
+    unit = Unit(config.task, config.map_seed, agent=config.agent, run=config.run, out_dir=str(out_dir), config=protocol)
+    result_path = unit.result_path()
+    if result_path.exists():
+        raise PlayError(f"{result_path} exists: play another --run or into another --out")
+    scripted = None if actions_file is None else read_actions(actions_file, config.turn_and_move)
+    commands = commands or CommandQueue(config.turn_and_move)
+    with contextlib.ExitStack() as stack:
+        server = live
+        if isinstance(live, str):
+            server = stack.enter_context(LiveServer(live, commands=commands, ground_truth=False))
+        if scripted is not None:
+            commands.feed(scripted)
+        elif not stack.enter_context(keyboard(commands, config.turn_and_move)) and server is None:
+            raise PlayError("nothing to play with: give --live HOST:PORT, --actions FILE, or run in a terminal")
+        if server is not None:
+            say(f"live: Foxglove -> Open connection -> {server.url} (commands: Teleop panel on /cmd_vel, or /teleop/action)")
+        result, played = _episode(config, unit, commands, server)
+    with atomic_path(result_path.with_suffix(".actions")) as tmp:
+        tmp.write_text("".join(f"{c}\n" for c in played))
+    write_json_atomic(result_path, result)
+    return result
+
+
+def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: LiveServer | None) -> tuple[dict[str, Any], list[str]]:
+    protocol = config.protocol
+    world = generate_map(config.map_seed)
+    env = Env(world, protocol.env)
+    seed = episode_seed(protocol, config.map_seed, config.run)
+    navigation = config.task == "navigation"
+    agent = HumanAgent(protocol.agent, None, seed)
+    agent.name = config.agent
+    obs, info = env.reset(seed=seed)
+    agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
+    score = EpisodeScore(protocol, config.task, world, env.camera, info)
+    feedback = Feedback(0.0, False, protocol.env.health)
+    played: list[str] = []
+    pending: list[int] = []  # env actions of the command being carried out
+    env_steps, ended = 0, "budget"
+    with contextlib.ExitStack() as stack:
+        writer = open_replay(stack, unit, env, world, seed, server, human={"turn_and_move": config.turn_and_move})
+        recorder = EpisodeRecorder(writer, protocol, (*world.nav_goal, 0.0) if navigation else None, config.run)
+        begun = False
+        while pending or len(played) < config.budget:
+            score.observe(obs, info, sample=not pending and len(played) % protocol.coverage_every == 0)
+            agent.see(obs)
+            recorder.begin(env_steps, obs, feedback, info, agent)
+            begun = True
+            if not pending:
+                command = _wait(commands, server)
+                if command == END:
+                    ended = "actions_end" if commands.fed else "quit"
+                    break
+                played.append(command)
+                pending = list(_ENV_ACTIONS[command])
+            action = pending.pop(0)
+            recorder.end(action)
+            begun = False
+            prev = info.true_pose
+            obs, feedback, info = env.step(action)
+            env_steps += 1
+            done = score.moved(prev, feedback, info, len(played))
+            recorder.events(env_steps, feedback)
+            if done:
+                ended = "reached" if score.reached_at is not None else "damage"
+                pending = []
+                break
+        score.observe(obs, info, sample=False)
+        kind = "reached" if score.reached_at is not None else "timeout"
+        if begun:  # the person quit while looking at this frame: it is the last one
+            recorder.end(None, kind)
+        else:
+            recorder.finish(env_steps, obs, feedback, info, agent, kind)
+    result = score.result(agent=config.agent, map_seed=config.map_seed, run=config.run, seed=seed, steps=len(played), agent_map_area=agent.map.explored_area())
+    result |= {
+        "human": {
+            "turn_and_move": config.turn_and_move,
+            "commands": len(played),
+            "env_steps": env_steps,
+            "ended": ended,
+            "source": "actions file" if commands.fed else ("live" if server is not None else "keyboard"),
+            "rejected": dict(commands.rejected),
+        },
+        "protocol": {k: protocol.to_json()[k] for k in PROTOCOL_KEYS[config.task]},
+    }
+    return result, played
+
+
+def _wait(commands: CommandQueue, server: LiveServer | None) -> str:
+    """The next command; while none comes, the current frame and maps go out again every REPUBLISH_S."""
+    while True:
+        command = commands.take(REPUBLISH_S)
+        if command is not None:
+            return command
+        if server is not None:
+            server.republish()
+
+
+def human_results(config: EvalConfig, human_dir: str | Path) -> list[dict[str, Any]]:
+    """The human episodes under ``human_dir`` (written by :func:`play`) on this evaluation's maps and tasks.
+
+    A result played under another protocol (budget, camera, seed, ...) is an
+    EvaluateError naming the file: it would not be comparable.
+    """
+    from l2m.sim.maps import parse_map_spec
+
+    from .evaluate import EvaluateError
+
+    root = Path(human_dir) / "episodes"
+    if not root.is_dir():
+        raise EvaluateError(f"{human_dir}: no episodes/ folder (write it with cli.py play --out {human_dir})")
+    seeds = set(parse_map_spec(config.maps))
+    results = []
+    for path in sorted(root.glob("*/human*/*.json")):
+        try:
+            result = json.loads(path.read_text())
+            task, seed, protocol = result["task"], result["map_seed"], result["protocol"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise EvaluateError(f"{path}: not a human result of cli.py play ({exc})") from None
+        if task not in config.tasks or seed not in seeds:
+            continue
+        expected = {k: config.to_json()[k] for k in PROTOCOL_KEYS[task]}
+        if protocol != expected:
+            diff = ", ".join(f"{k} {protocol.get(k)!r} != {v!r}" for k, v in expected.items() if protocol.get(k) != v)
+            raise EvaluateError(f"{path}: played under another protocol than this evaluation's ({diff})")
+        results.append(result)
+    if not results:
+        raise EvaluateError(f"{human_dir}: no human results on maps {config.maps} for tasks {', '.join(config.tasks)}")
+    return results
+

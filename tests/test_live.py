@@ -1,0 +1,174 @@
+"""The live view and teleop: a Foxglove protocol client watches and drives a short human episode."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+
+import numpy as np
+import pytest
+from foxglove_client import FoxgloveClient
+from l2m.datasets import replay_log
+from l2m.datasets import topics as T
+from l2m.datasets.walk_log import read_walks
+from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate
+from l2m.pipeline.live import CommandQueue, LiveError, LiveServer, parse_address, parse_command
+from l2m.pipeline.play import PlayConfig, PlayError, play, read_actions
+from l2m.sim.types import ACTIONS
+from mcap.reader import make_reader
+
+MAP = 1000
+PROTOCOL = EvalConfig(maps=str(MAP), exploration_steps=6, navigation_steps=6, coverage_every=2, replay_every=1, costmap_every=2)
+
+
+def twist(v: float = 0.0, w: float = 0.0) -> bytes:
+    return json.dumps({"linear": {"x": v, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": w}}).encode()
+
+
+@pytest.mark.parametrize(
+    "topic, data, turn_and_move, expected",
+    [
+        ("/cmd_vel", twist(0.5), False, ("forward", "")),
+        ("/cmd_vel", twist(0.0, 1.0), False, ("left", "")),
+        ("/cmd_vel", twist(0.0, -0.3), False, ("right", "")),
+        ("/cmd_vel", twist(0.5, 1.0), True, ("forward+left", "")),
+        ("/cmd_vel", twist(0.5, 1.0), False, (None, "turn_and_move_off")),
+        ("/cmd_vel", twist(-0.5), False, (None, "out_of_range")),
+        ("/cmd_vel", twist(0.0, 0.0), False, (None, "out_of_range")),
+        ("/cmd_vel", b'{"linear": {"x": 1e9}}', False, (None, "out_of_range")),
+        ("/cmd_vel", b'{"linear": {"x": NaN}}', False, (None, "out_of_range")),
+        ("/cmd_vel", b'{"linear": {"x": "fast"}}', False, (None, "malformed")),
+        ("/cmd_vel", b'{"linear": [1]}', False, (None, "malformed")),
+        ("/cmd_vel", b"\xff\xfe", False, (None, "malformed")),
+        ("/teleop/action", b'{"action": "right"}', False, ("right", "")),
+        ("/teleop/action", b'{"action": "jump"}', False, (None, "out_of_range")),
+        ("/teleop/action", b'["forward"]', False, (None, "malformed")),
+        ("/teleop/action", b'{"action": "forward"}' + b" " * 5000, False, (None, "malformed")),
+        ("/camera/rgb", b'{"action": "forward"}', False, (None, "unknown_topic")),
+    ],
+)
+def test_client_messages_are_validated(topic, data, turn_and_move, expected):
+    assert parse_command(topic, "json", data, turn_and_move) == expected
+
+
+def test_protobuf_commands_are_rejected_and_addresses_parsed():
+    assert parse_command("/cmd_vel", "protobuf", twist(0.5), False) == (None, "bad_encoding")
+    assert parse_address("8765") == ("127.0.0.1", 8765)
+    assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    with pytest.raises(LiveError, match="PORT or HOST:PORT"):
+        parse_address("localhost:http")
+
+
+def test_missing_sdk_is_one_line_naming_the_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    with pytest.raises(LiveError, match=r"pip install '\.\[live\]'"):
+        LiveServer("127.0.0.1:0")
+
+
+def test_a_client_watches_and_drives_a_human_episode(tmp_path):
+    commands = CommandQueue(turn_and_move=False)
+    config = PlayConfig(map_seed=MAP, task="exploration", protocol=PROTOCOL)
+    result: dict = {}
+    with LiveServer("127.0.0.1:0", commands=commands, ground_truth=False) as server:
+        episode = threading.Thread(target=lambda: result.update(play(config, tmp_path, live=server, commands=commands, say=lambda s: None)))
+        episode.start()
+        client = FoxgloveClient(server.port)
+        try:
+            client.wait_for(lambda: "clientPublish" in client.server_info.get("capabilities", []))
+            client.wait_for(lambda: any(ch["topic"] == T.RGB for ch in client.channels.values()) and len(client.channels) >= 10)
+            client.subscribe_all()
+            # the episode waits for a command and republishes frame 0 and the maps: a late client sees them
+            client.wait_for(lambda: {T.RGB, T.DEPTH, replay_log.COSTMAP, replay_log.PATH} <= {t for t, _, _ in client.received})
+            client.advertise(1, "/cmd_vel", schema_name="geometry_msgs/Twist")
+            client.advertise(2, "/teleop/action")
+            client.advertise(3, "/somewhere/else")
+            client.advertise(4, "/cmd_vel", encoding="protobuf")
+            client.pump(0.2)
+            for bad_channel, payload in ((1, b"{not json"), (1, twist(-1.0)), (1, twist(0.5, 1.0)), (2, b'{"action": 3}'), (3, b'{"action": "left"}'), (4, twist(0.5))):
+                client.publish(bad_channel, payload)
+            for channel, payload in ((1, twist(0.5)), (1, twist(0.5)), (2, b'{"action": "left"}'), (1, twist(0.0, -1.0)), (1, twist(0.5)), (2, b'{"action": "forward"}')):
+                client.publish(channel, payload)
+                client.pump(0.05)
+            episode.join(timeout=60)
+            assert not episode.is_alive()
+            client.pump(0.3)
+        finally:
+            client.close()
+    played = ["forward", "forward", "left", "right", "forward", "forward"]
+    human = result["human"]
+    assert human["commands"] == 6 and human["ended"] == "budget" and human["source"] == "live"
+    assert human["rejected"] == {"malformed": 2, "out_of_range": 1, "turn_and_move_off": 1, "unknown_topic": 1, "bad_encoding": 1}
+    episode_dir = tmp_path / "episodes" / "exploration" / "human"
+    assert (episode_dir / "m1000-r00.actions").read_text().split() == played
+    # the agent did what the client said: the replay's actions, and it moved forward
+    walk = next(read_walks(tmp_path / "replays" / "exploration" / "human" / "m1000-r00.mcap", ground_truth=True))
+    assert [ACTIONS[f.action] for f in walk.frames[:-1]] == played
+    assert result["travelled"] > 0.5 and result["steps"] == 6
+    # everything streamed decodes with its advertised schema; no ground truth reaches the person
+    topics = {t for t, _, _ in client.received}
+    assert not any(t.startswith("/gt/") for t in topics) and not any(ch["topic"].startswith("/gt/") for ch in client.channels.values())
+    for topic, _, payload in client.received:
+        msg = client.decode(topic, payload)
+        if topic == T.RGB:
+            assert (msg.width, msg.height, msg.encoding, len(msg.data)) == (96, 72, "rgb8", 96 * 72 * 3)
+        elif topic == T.TF:
+            assert {tr.child_frame_id for tr in msg.transforms} == {T.AGENT_FRAME, T.CAMERA_FRAME}
+        elif topic == replay_log.COSTMAP:
+            assert msg.column_count > 0 and len(msg.data) % msg.column_count == 0
+        elif topic == T.ACTION:
+            assert msg["name"] in ACTIONS
+    live_actions = [client.decode(t, p)["name"] for t, _, p in client.received if t == T.ACTION]
+    assert live_actions == played
+
+
+def _script(path, lines):
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_scripted_human_gives_the_same_replay_bytes_twice(tmp_path):
+    actions = _script(tmp_path / "run.actions", ["forward", "# a comment", "left", "", "forward+right", "forward", "right"])
+    config = PlayConfig(map_seed=MAP, task="navigation", turn_and_move=True, protocol=PROTOCOL)
+    first = play(config, tmp_path / "a", actions_file=actions, say=lambda s: None)
+    second = play(config, tmp_path / "b", actions_file=actions, say=lambda s: None)
+    replay = ("replays", "navigation", "human+turn-and-move", "m1000-r00.mcap")
+    assert (tmp_path / "a").joinpath(*replay).read_bytes() == (tmp_path / "b").joinpath(*replay).read_bytes()
+    assert first == second
+    assert first["agent"] == "human+turn-and-move" and first["human"]["turn_and_move"] is True
+    # forward+right is a turn then a forward step of the sim, one command of the budget
+    assert first["human"]["commands"] == 5 and first["human"]["env_steps"] == 6 and first["human"]["ended"] == "actions_end"
+    walk = next(read_walks(tmp_path.joinpath("a", *replay)))
+    assert [ACTIONS[f.action] for f in walk.frames[:-1]] == ["forward", "left", "right", "forward", "forward", "right"]
+    with open(tmp_path.joinpath("a", *replay), "rb") as f:
+        assert {c.topic for c in make_reader(f).get_summary().channels.values()} >= {T.RGB, replay_log.COSTMAP, T.SCENE}
+    # the .actions file replays the run
+    again = play(config, tmp_path / "c", actions_file=tmp_path / "a" / "episodes" / "navigation" / "human+turn-and-move" / "m1000-r00.actions", say=lambda s: None)
+    assert np.isclose(again["travelled"], first["travelled"])
+
+
+def test_bad_action_files_and_existing_results_are_one_line_errors(tmp_path):
+    with pytest.raises(PlayError, match=r"bad\.txt:2: 'back'"):
+        read_actions(_script(tmp_path / "bad.txt", ["forward", "back"]), False)
+    with pytest.raises(PlayError, match="needs --turn-and-move"):
+        read_actions(_script(tmp_path / "combo.txt", ["forward+left"]), False)
+    config = PlayConfig(map_seed=MAP, protocol=PROTOCOL)
+    play(config, tmp_path / "out", actions_file=_script(tmp_path / "ok.txt", ["forward"]), say=lambda s: None)
+    with pytest.raises(PlayError, match="exists"):
+        play(config, tmp_path / "out", actions_file=tmp_path / "ok.txt", say=lambda s: None)
+
+
+def test_evaluate_reports_the_human_row_beside_the_agents(tmp_path):
+    config = PlayConfig(map_seed=MAP, task="exploration", protocol=PROTOCOL)
+    human = play(config, tmp_path / "human", actions_file=_script(tmp_path / "a.txt", ["forward"] * 4 + ["left"] * 2), say=lambda s: None)
+    eval_config = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random", "frontier"), exploration_steps=6, coverage_every=2, costmap_every=2)
+    report = evaluate(eval_config, None, tmp_path / "eval", quiet=True, human=tmp_path / "human")
+    rows = report["exploration"]["all"]
+    assert list(rows) == ["random", "frontier", "human"]
+    assert rows["human"]["area_mean"] == human["explored_area"] and rows["human"]["runs"] == 1
+    assert "| all | human | 1 |" in (tmp_path / "eval" / "report.md").read_text()
+    other = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random",), exploration_steps=7, coverage_every=2)
+    with pytest.raises(EvaluateError, match="another protocol.*exploration_steps 6 != 7"):
+        evaluate(other, None, tmp_path / "eval2", quiet=True, human=tmp_path / "human")
+    with pytest.raises(EvaluateError, match="workers 1"):
+        evaluate(eval_config, None, tmp_path / "eval3", quiet=True, live="127.0.0.1:0", workers=2)
