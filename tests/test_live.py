@@ -172,3 +172,14 @@ def test_evaluate_reports_the_human_row_beside_the_agents(tmp_path):
         evaluate(other, None, tmp_path / "eval2", quiet=True, human=tmp_path / "human")
     with pytest.raises(EvaluateError, match="workers 1"):
         evaluate(eval_config, None, tmp_path / "eval3", quiet=True, live="127.0.0.1:0", workers=2)
+
+
+def test_the_play_layout_drives_the_teleop_topic_and_shows_no_ground_truth():
+    from pathlib import Path
+
+    from l2m.pipeline.live import CMD_VEL
+
+    text = (Path(replay_log.__file__).parent / "foxglove_play_layout.json").read_text()
+    layout = json.loads(text)
+    assert layout["configById"]["Teleop!drive"]["topic"] == CMD_VEL
+    assert "/gt/" not in text and T.AGENT_TRUE_FRAME not in text

@@ -16,6 +16,15 @@ level mcap uses), with two differences of configuration, not of format:
 - a chunk is closed only by :meth:`flush` (walk logs close one every few
   frames, so a killed writer loses at most those), never by size;
 - the zstd level is a parameter (mcap's Writer always uses 3).
+
+The Foxglove SDK's Rust MCAP writer (``foxglove.open_mcap``) was measured
+against it on the same frames (``benchmarks/bench_live.py``, CPU time): 0.076
+against 0.084 ms a frame, within the machine's noise of a frame's whole cost
+(~0.7 ms in collect). Logs stay with this writer: its bytes are mcap's
+reference Writer's (tested), its header names ``l2m``, and they do not change
+with an SDK upgrade (the SDK writes its own version into every header) nor need
+the optional ``[live]`` extra. The live view gets the same messages through
+:class:`~l2m.datasets.mcap.tee.TeeWriter` instead: one logging path, two sinks.
 """
 
 from __future__ import annotations
