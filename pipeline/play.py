@@ -131,7 +131,7 @@ def read_actions(path: str | Path, turn_and_move: bool) -> list[str]:
 @contextlib.contextmanager
 def keyboard(commands: CommandQueue, turn_and_move: bool):
     """The terminal fallback: w / up = forward, a / left = left, d / right = right, q / e = forward+left / +right
-    (with turn-and-move), x = end the episode. Only when stdin is a terminal; the terminal is restored on exit."""
+    (with turn-and-move), x (or Ctrl-C) = end the episode. Only when stdin is a terminal; the terminal is restored on exit."""
     if not sys.stdin.isatty():
         yield False
         return
@@ -150,11 +150,14 @@ def keyboard(commands: CommandQueue, turn_and_move: bool):
         while not stop.is_set():
             if not select.select([fd], [], [], 0.1)[0]:
                 continue
-            key = os.read(fd, 8).decode(errors="replace")
-            if key in ("x", "\x03"):
-                commands.quit()
-            elif key in keys:
-                commands.offer(keys[key])
+            typed = os.read(fd, 64).decode(errors="replace")
+            while typed:  # keys typed quickly arrive together; an arrow is a 3-character escape sequence
+                n = 3 if typed.startswith("\x1b[") else 1
+                key, typed = typed[:n], typed[n:]
+                if key == "x":
+                    commands.quit()
+                elif key in keys:
+                    commands.offer(keys[key])
 
     tty.setcbreak(fd)
     thread = threading.Thread(target=run, name="keyboard", daemon=True)
@@ -273,7 +276,10 @@ def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: Liv
 def _wait(commands: CommandQueue, server: LiveServer | None) -> str:
     """The next command; while none comes, the current frame and maps go out again every REPUBLISH_S."""
     while True:
-        command = commands.take(REPUBLISH_S)
+        try:
+            command = commands.take(REPUBLISH_S)
+        except KeyboardInterrupt:  # Ctrl-C ends the episode; what was played is kept and scored
+            return END
         if command is not None:
             return command
         if server is not None:

@@ -80,6 +80,8 @@ def test_a_client_watches_and_drives_a_human_episode(tmp_path):
             client.subscribe_all()
             # the episode waits for a command and republishes frame 0 and the maps: a late client sees them
             client.wait_for(lambda: {T.RGB, T.DEPTH, replay_log.COSTMAP, replay_log.PATH} <= {t for t, _, _ in client.received})
+            client.wait_for(lambda: sum(t == T.RGB for t, _, _ in client.received) >= 3)  # republished while it waits
+            assert {lt for t, lt, _ in client.received if t == T.RGB} == {T.LOG_EPOCH_NS}  # frame 0, nothing moved
             client.advertise(1, "/cmd_vel", schema_name="geometry_msgs/Twist")
             client.advertise(2, "/teleop/action")
             client.advertise(3, "/somewhere/else")
@@ -183,3 +185,64 @@ def test_the_play_layout_drives_the_teleop_topic_and_shows_no_ground_truth():
     layout = json.loads(text)
     assert layout["configById"]["Teleop!drive"]["topic"] == CMD_VEL
     assert "/gt/" not in text and T.AGENT_TRUE_FRAME not in text
+
+
+def test_evaluate_streams_an_agent_episode_with_ground_truth(tmp_path):
+    from l2m.pipeline.evaluate import Unit, run_unit
+    from l2m.sim.env import Env
+    from l2m.sim.mapgen import generate_map
+
+    config = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("frontier",), exploration_steps=8, costmap_every=4)
+    with LiveServer("127.0.0.1:0") as server:
+        env = Env(generate_map(MAP), config.env)
+        with replay_log.ReplayWriter(tmp_path / "warm.mcap", camera=env.camera, map_seed=MAP, config={}, mirror=server):
+            pass  # the channels exist before the episode, so the client can subscribe first
+        client = FoxgloveClient(server.port)
+        try:
+            client.wait_for(lambda: len(client.channels) >= 16)
+            assert "clientPublish" not in client.server_info["capabilities"]  # watching only: evaluate takes no commands
+            client.subscribe_all()
+            client.pump(0.3)
+            result = run_unit(Unit("exploration", MAP, agent="frontier", out_dir=str(tmp_path), config=config), live=server)
+            client.wait_for(lambda: sum(t == T.RGB for t, _, _ in client.received) >= result["steps"] + 1)
+            client.pump(0.2)
+        finally:
+            client.close()
+    topics = {t for t, _, _ in client.received}
+    assert {T.SCENE, T.MONSTERS, T.NAVIGABILITY, replay_log.COSTMAP, replay_log.PATH, replay_log.GOAL} <= topics
+    tf = [client.decode(t, p) for t, _, p in client.received if t == T.TF][-1]
+    assert T.AGENT_TRUE_FRAME in {tr.child_frame_id for tr in tf.transforms}
+    # what streamed is what the replay holds, message for message
+    with open(tmp_path / "replays" / "exploration" / "frontier" / "m1000-r00.mcap", "rb") as f:
+        logged = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert [m for m in client.received] == logged
+
+
+def test_the_terminal_keyboard_drives_the_agent(tmp_path):
+    import os
+    import pty
+    import subprocess
+    import time
+    from pathlib import Path
+
+    leader, follower = pty.openpty()
+    cli = Path(__file__).resolve().parents[1] / "cli.py"
+    proc = subprocess.Popen(
+        [sys.executable, str(cli), "play", "--map", str(MAP), "--steps", "4", "--out", str(tmp_path)],
+        stdin=follower, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )
+    os.close(follower)
+    try:
+        time.sleep(3.0)  # imports and the first frame; keys typed before the terminal is in cbreak mode still queue
+        for keys in (b"w", b"a\x1b[C", b"w"):  # forward; left and right (an arrow) typed together; forward
+            os.write(leader, keys)
+            time.sleep(0.3)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(leader)
+    assert proc.returncode == 0, out.decode()
+    played = (tmp_path / "episodes" / "exploration" / "human" / "m1000-r00.actions").read_text().split()
+    assert played == ["forward", "left", "right", "forward"]
+    assert json.loads((tmp_path / "episodes" / "exploration" / "human" / "m1000-r00.json").read_text())["human"]["source"] == "keyboard"
