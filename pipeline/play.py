@@ -252,11 +252,11 @@ def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: Liv
                 ended = "reached" if score.reached_at is not None else "damage"
                 pending = []
                 break
-        score.observe(obs, info, sample=False)
         kind = "reached" if score.reached_at is not None else "timeout"
-        if begun:  # the person quit while looking at this frame: it is the last one
+        if begun:  # the person quit while looking at this frame (already scored and mapped): it is the last one
             recorder.end(None, kind)
         else:
+            score.observe(obs, info, sample=False)
             recorder.finish(env_steps, obs, feedback, info, agent, kind)
     result = score.result(agent=config.agent, map_seed=config.map_seed, run=config.run, seed=seed, steps=len(played), agent_map_area=agent.map.explored_area())
     result |= {
