@@ -122,6 +122,10 @@ def test_a_client_watches_and_drives_a_human_episode(tmp_path):
             assert msg["name"] in ACTIONS
     live_actions = [client.decode(t, p)["name"] for t, _, p in client.received if t == T.ACTION]
     assert live_actions == played
+    # the same commands from the saved .actions file give the same replay, byte for byte
+    play(config, tmp_path / "again", actions_file=episode_dir / "m1000-r00.actions", say=lambda s: None)
+    replay = ("replays", "exploration", "human", "m1000-r00.mcap")
+    assert tmp_path.joinpath(*replay).read_bytes() == (tmp_path / "again").joinpath(*replay).read_bytes()
 
 
 def _script(path, lines):
