@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from l2m.errors import L2MError
 
-class DatasetError(Exception):
+
+class DatasetError(L2MError):
     """Root of every error about a file this package reads or writes.
 
     Messages are one line that names the file and the problem.

@@ -20,12 +20,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-IN_CHANNELS = 4  # r, g, b, depth
-ARCHS = ("unet-small", "unet-resnet18")
-DEFAULT_ARCH = "unet-small"
+from l2m.errors import L2MError
+
+from .spec import ARCHS, DEFAULT_ARCH, IN_CHANNELS
 
 
-class ModelError(ValueError):
+
+class ModelError(L2MError, ValueError):
     """Root exception of ``l2m.models``: an unknown architecture, a bad input or checkpoint."""
 
 

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from l2m.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -44,9 +45,9 @@ class PinholeCamera:
 
     def __post_init__(self) -> None:
         if self.width < 8 or self.height < 8:
-            raise ValueError(f"camera image must be at least 8x8 px, got {self.width}x{self.height}")
+            raise ConfigError(f"camera image must be at least 8x8 px, got {self.width}x{self.height}")
         if not 10.0 <= self.hfov_deg <= 170.0:
-            raise ValueError(f"hfov_deg must be in [10, 170], got {self.hfov_deg}")
+            raise ConfigError(f"hfov_deg must be in [10, 170], got {self.hfov_deg}")
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
         object.__setattr__(self, "fx", fx)
         object.__setattr__(self, "fy", fx)  # square pixels
@@ -60,7 +61,7 @@ class PinholeCamera:
         try:
             w, h = (int(p) for p in resolution.lower().split("x"))
         except ValueError:
-            raise ValueError(f"resolution must look like 96x72, got {resolution!r}") from None
+            raise ConfigError(f"resolution must look like 96x72, got {resolution!r}") from None
         return cls(width=w, height=h, **kwargs)
 
     @property

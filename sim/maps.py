@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 
+from l2m.errors import ConfigError
+
 TRAIN_SEEDS: tuple[int, ...] = tuple(range(0, 60))
 TEST_SEEDS: tuple[int, ...] = tuple(range(1000, 1015))
 
@@ -11,7 +13,7 @@ _RANGE = re.compile(r"^(\d+)-(\d+)$")
 _LIST = re.compile(r"^\d+(,\d+)*$")
 
 
-class MapSpecError(ValueError):
+class MapSpecError(ConfigError):
     """A ``--maps`` value that is not train, test, A-B or A,B,C."""
 
 

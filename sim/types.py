@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from l2m.errors import ConfigError
 
 ACTIONS: tuple[str, ...] = ("forward", "left", "right")
 FORWARD, LEFT, RIGHT = 0, 1, 2
@@ -39,7 +40,7 @@ class EnvConfig:
         if not 0 < self.bump_fraction < 1:
             problems.append(f"bump_fraction must be in (0, 1), got {self.bump_fraction}")
         if problems:
-            raise ValueError("invalid EnvConfig: " + "; ".join(problems))
+            raise ConfigError("invalid EnvConfig: " + "; ".join(problems))
 
     @property
     def resolution(self) -> str:

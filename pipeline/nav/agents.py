@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import ACTIONS, LEFT, Feedback, Observation
+from l2m.errors import ConfigError
 
 from .frontier import FrontierConfig, FrontierExplorer
 from .locomotion import LocomotionConfig, PathFollower
@@ -49,7 +50,7 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.goal_tolerance <= 0:
-            raise ValueError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
+            raise ConfigError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
 
 
 def rgbd_input(obs: Observation) -> np.ndarray:

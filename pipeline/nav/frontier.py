@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from l2m.errors import ConfigError
 
 from .mapping import GlobalMap
 from .planning import Plan, PlannerConfig, inflate, plan_path
@@ -33,9 +34,9 @@ class FrontierConfig:
 
     def __post_init__(self) -> None:
         if self.min_cluster_cells < 1 or self.max_candidates < 1 or self.max_goal_cost <= 1:
-            raise ValueError("min_cluster_cells and max_candidates must be >= 1, max_goal_cost > 1")
+            raise ConfigError("min_cluster_cells and max_candidates must be >= 1, max_goal_cost > 1")
         if self.arrival_radius <= 0 or self.blacklist_radius < 0:
-            raise ValueError("arrival_radius must be > 0 and blacklist_radius >= 0")
+            raise ConfigError("arrival_radius must be > 0 and blacklist_radius >= 0")
 
 
 @dataclass(frozen=True)

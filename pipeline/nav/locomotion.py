@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback
+from l2m.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ class LocomotionConfig:
     def __post_init__(self) -> None:
         lo, hi = self.recovery_turns
         if self.lookahead <= 0 or self.arrive_radius <= 0 or self.stuck_bumps < 1 or not 1 <= lo <= hi:
-            raise ValueError("invalid LocomotionConfig: need lookahead, arrive_radius > 0, stuck_bumps >= 1, 1 <= turns")
+            raise ConfigError("invalid LocomotionConfig: need lookahead, arrive_radius > 0, stuck_bumps >= 1, 1 <= turns")
 
 
 def wrap_angle(a: float) -> float:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world, world_to_camera
+from l2m.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class MapConfig:
         if self.hazard_cost < 0 or self.unknown_cost < 1:
             problems.append("hazard_cost must be >= 0 and unknown_cost >= 1 (A* needs every step to cost >= 1)")
         if problems:
-            raise ValueError("invalid MapConfig: " + "; ".join(problems))
+            raise ConfigError("invalid MapConfig: " + "; ".join(problems))
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pyastar2d
+from l2m.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -37,11 +38,11 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         if not 0 <= self.inflation_radius <= self.clearance_radius:
-            raise ValueError(
+            raise ConfigError(
                 f"need 0 <= inflation_radius <= clearance_radius, got {self.inflation_radius}, {self.clearance_radius}"
             )
         if self.clearance_cost < 0 or self.escape_cost < 1:
-            raise ValueError("clearance_cost must be >= 0 and escape_cost >= 1")
+            raise ConfigError("clearance_cost must be >= 0 and escape_cost >= 1")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
+from l2m.errors import ConfigError
 
 POLICIES = ("random",)
 
@@ -42,7 +43,7 @@ class WalkConfig:
         if self.max_steps < 1 or self.stuck_bumps < 1:
             problems.append(f"max_steps and stuck_bumps must be >= 1, got {self.max_steps}, {self.stuck_bumps}")
         if problems:
-            raise ValueError("invalid WalkConfig: " + "; ".join(problems))
+            raise ConfigError("invalid WalkConfig: " + "; ".join(problems))
 
 
 def floor_points(depth: np.ndarray, pose: tuple[float, float, float], camera: PinholeCamera, tolerance: float) -> np.ndarray:

@@ -15,6 +15,7 @@ import torch
 from l2m.datasets.files import atomic_path
 from l2m.datasets.shards import open_dataset
 from l2m.datasets.torch_data import ShardDataset
+from l2m.errors import L2MError
 from l2m.models import ModelError, model_from_checkpoint, predict, read_checkpoint
 
 SCALE = 4  # each pixel drawn as SCALE x SCALE
@@ -24,7 +25,7 @@ LABEL_BGR = np.array([(128, 128, 128), (60, 180, 60), (40, 40, 220)], np.uint8) 
 GT_BGR = np.array([(40, 40, 220), (60, 180, 60)], np.uint8)  # not navigable, navigable
 
 
-class ViewError(Exception):
+class ViewError(L2MError):
     """The pictures cannot be drawn (bad checkpoint, no held-out frames); one-line message."""
 
 
