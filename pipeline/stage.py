@@ -1,0 +1,134 @@
+"""The one stage contract: a work unit carries its recipe, and is skipped only when the stored recipe matches.
+
+A recipe is a JSON-able dict of every input that changes a unit's output: the
+result-defining config fields, a code or schema version, the sha256 of input
+files and of the model checkpoint. Each stage stores it with the unit's output
+(collect: the MCAP metadata; label: the shard footer; train: the checkpoint;
+evaluate: every episode result and report.json) and, on a re-run, compares:
+
+- the stored recipe equals this run's: the unit is done, skip it;
+- it differs: refuse with one line naming the file and the first differing
+  field, unless the run says ``overwrite``, which recomputes the unit.
+
+Config fields that never change a result (processes, threads, resume,
+overwrite) are marked on the dataclass with :func:`execution`; :func:`recipe_of`
+drops them, recursing into nested dataclasses, so a field added later is part
+of the recipe unless it is marked, and no list has to be kept by hand. Fields
+that only choose which units exist (which maps, which tasks) are marked with
+:func:`selection`: they belong to a stage's recipe but not to one unit's, so a
+run on fewer maps reuses the units it shares with an earlier one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from l2m.errors import L2MError
+
+EXECUTION = "execution"  # the metadata key that marks a field as execution-only
+SELECTION = "selection"  # the metadata key that marks a field as choosing units, not shaping one
+
+# The help of every execution option, so that each is spelled and means the same on every command.
+EXECUTION_HELP = {
+    "workers": "processes running the work (1 = this process)",
+    "threads": "torch compute threads per process (0 = torch's default, one per core)",
+    "overwrite": "recompute outputs recorded with another recipe instead of refusing",
+    "resume": "continue OUT/last.pt after a kill; its recipe must match this run's",
+}
+
+
+class RecipeMismatch(L2MError):
+    """An output on disk was made from another recipe than this run's."""
+
+
+def execution(default: Any) -> Any:
+    """A dataclass field that never changes a result (processes, threads, resume, overwrite)."""
+    return dataclasses.field(default=default, metadata={EXECUTION: True})
+
+
+def selection(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field that chooses which units a stage runs, never what one unit holds (maps, tasks)."""
+    return dataclasses.field(default=default, default_factory=default_factory, metadata={SELECTION: True})
+
+
+def is_execution(f: dataclasses.Field) -> bool:
+    return bool(f.metadata.get(EXECUTION, False))
+
+
+def recipe_of(config: Any, *, per_unit: bool = False) -> Any:
+    """``config`` as JSON-able values without its execution fields, recursing into nested dataclasses.
+
+    ``per_unit`` also drops the :func:`selection` fields. Tuples become lists and
+    infinite floats the string ``"inf"`` (JSON has no infinity).
+    """
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return {
+            f.name: recipe_of(getattr(config, f.name), per_unit=per_unit)
+            for f in dataclasses.fields(config)
+            if not is_execution(f) and not (per_unit and f.metadata.get(SELECTION, False))
+        }
+    if isinstance(config, Mapping):
+        return {str(k): recipe_of(v, per_unit=per_unit) for k, v in config.items()}
+    if isinstance(config, list | tuple):
+        return [recipe_of(v, per_unit=per_unit) for v in config]
+    if isinstance(config, float) and math.isinf(config):
+        return "inf" if config > 0 else "-inf"
+    return config
+
+
+_MISSING = object()
+
+
+def first_difference(stored: Any, current: Any, prefix: str = "") -> tuple[str, Any, Any] | None:
+    """The first (dotted field name, stored value, current value) where two recipes differ, None if equal.
+
+    Fields are compared in the current recipe's order, then those only the stored one has.
+    """
+    if isinstance(stored, dict) and isinstance(current, dict):
+        for key in [*current, *(k for k in stored if k not in current)]:
+            found = first_difference(stored.get(key, _MISSING), current.get(key, _MISSING), f"{prefix}{key}.")
+            if found is not None:
+                return found
+        return None
+    if stored == current and type(stored) is type(current):
+        return None
+    if isinstance(stored, int | float) and isinstance(current, int | float) and not isinstance(stored, bool) and not isinstance(current, bool) and stored == current:
+        return None  # 2 and 2.0 read back from JSON are the same setting
+    return prefix.rstrip("."), stored, current
+
+
+def _show(value: Any) -> str:
+    if value is _MISSING:
+        return "nothing"
+    if isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value):
+        return value[:12] + "…"  # a sha256
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def mismatch_message(path: str | Path, stored: Any, current: Any) -> str | None:
+    """The one-line refusal for an output at ``path`` whose stored recipe differs, None if it matches."""
+    found = first_difference(stored, current)
+    if found is None:
+        return None
+    name, was, now = found
+    if stored is None or stored is _MISSING:
+        return f"{path}: recorded without a recipe (an older version wrote it); use --overwrite or another --out"
+    return f"{path}: recorded with {name} {_show(was)}, this run has {_show(now)}; use --overwrite or another --out"
+
+
+def is_done(path: str | Path, stored: Any, current: Any, *, overwrite: bool) -> bool:
+    """Whether the output at ``path`` with recipe ``stored`` is this unit's: True skips it, False recomputes it.
+
+    A differing recipe raises :class:`RecipeMismatch` unless ``overwrite``.
+    """
+    message = mismatch_message(path, stored, current)
+    if message is None:
+        return True
+    if overwrite:
+        return False
+    raise RecipeMismatch(message)
