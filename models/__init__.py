@@ -1,31 +1,42 @@
-"""Networks, loss, metrics and inference for per-pixel navigability (tensors in, tensors out; no files but checkpoints)."""
+"""Networks, loss, metrics and inference for per-pixel navigability (tensors in, tensors out; no files but checkpoints).
 
-from .inference import CHECKPOINT_FORMAT, fuse_batch_norm, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
-from .loss import masked_bce, masked_bce_terms
-from .metrics import SegmentationCounts
-from .precision import DTYPES, autocast, cpu_has_native_bf16, resolve_dtype
-from .unet import ARCHS, DEFAULT_ARCH, IN_CHANNELS, ModelError, RGBDNet, build_model, count_parameters
+The names are loaded on first use (PEP 562), so that ``l2m.models.spec`` (the
+architecture names a config validates against) is read without importing torch.
+"""
 
-__all__ = [
-    "ARCHS",
-    "CHECKPOINT_FORMAT",
-    "DEFAULT_ARCH",
-    "DTYPES",
-    "IN_CHANNELS",
-    "ModelError",
-    "RGBDNet",
-    "SegmentationCounts",
-    "autocast",
-    "build_model",
-    "count_parameters",
-    "fuse_batch_norm",
-    "cpu_has_native_bf16",
-    "load_model",
-    "masked_bce",
-    "masked_bce_terms",
-    "model_from_checkpoint",
-    "predict",
-    "read_checkpoint",
-    "resolve_dtype",
-    "rgbd_from_observation",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_MODULE_OF = {
+    "CHECKPOINT_FORMAT": "inference",
+    "fuse_batch_norm": "inference",
+    "load_model": "inference",
+    "model_from_checkpoint": "inference",
+    "predict": "inference",
+    "read_checkpoint": "inference",
+    "rgbd_from_observation": "inference",
+    "masked_bce": "loss",
+    "masked_bce_terms": "loss",
+    "SegmentationCounts": "metrics",
+    "autocast": "precision",
+    "cpu_has_native_bf16": "precision",
+    "resolve_dtype": "precision",
+    "ARCHS": "spec",
+    "DEFAULT_ARCH": "spec",
+    "DTYPES": "spec",
+    "IN_CHANNELS": "spec",
+    "ModelError": "unet",
+    "RGBDNet": "unet",
+    "build_model": "unet",
+    "count_parameters": "unet",
+}
+
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{_MODULE_OF[name]}", __name__), name)

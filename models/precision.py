@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from .spec import DTYPES
 from .unet import IN_CHANNELS, ModelError
-
-DTYPES = ("auto", "bf16", "fp32")
 
 
 def cpu_has_native_bf16() -> bool:

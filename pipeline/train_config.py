@@ -1,0 +1,60 @@
+"""The train stage's config, apart from the trainer so that reading it (the command line does) needs no torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from l2m.errors import invalid
+from l2m.models.spec import ARCHS, DEFAULT_ARCH, DTYPES
+
+from .stage import execution
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Options of the train stage (the command line is generated from them).
+
+    The recipe (:func:`~l2m.pipeline.stage.recipe_of`: every field not marked
+    ``execution``) is stored in the checkpoints; a resumed run must match it.
+    """
+
+    arch: str = DEFAULT_ARCH  # network, one of l2m.models.ARCHS
+    epochs: int = 10  # passes over the training maps
+    batch_size: int = 32  # frames per optimiser step
+    lr: float = 2e-3  # peak AdamW learning rate
+    weight_decay: float = 1e-4  # AdamW decoupled weight decay
+    warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
+    seed: int = 0  # weights, data order and flips all derive from it
+    val_fraction: float = 0.2  # share of maps (never frames) held out for validation
+    hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
+    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
+    # Shards are decoded in this process at workers=1 (on 2 cores a decoding process costs
+    # the compute threads more than it saves); the bits of a checkpoint depend on threads.
+    workers: int = execution(1)
+    threads: int = execution(0)
+    resume: bool = execution(False)
+    overwrite: bool = execution(False)
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.arch not in ARCHS:
+            problems.append(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if self.epochs < 1:
+            problems.append(f"epochs must be >= 1, got {self.epochs}")
+        if self.batch_size < 1:
+            problems.append(f"batch_size must be >= 1, got {self.batch_size}")
+        if not self.lr > 0:
+            problems.append(f"lr must be positive, got {self.lr}")
+        if self.workers < 1:
+            problems.append(f"workers must be >= 1, got {self.workers}")
+        if self.threads < 0:
+            problems.append(f"threads must be >= 0, got {self.threads}")
+        if not 0 < self.val_fraction < 1:
+            problems.append(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not 0 <= self.warmup_fraction < 1:
+            problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
+        if self.dtype not in DTYPES:
+            problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.resume and self.overwrite:
+            problems.append("resume and overwrite exclude each other")
+        invalid("TrainConfig", problems)
