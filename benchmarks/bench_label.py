@@ -46,7 +46,7 @@ def run_once(logs: Path) -> dict:
     for _ in range(REPEATS):
         with tempfile.TemporaryDirectory() as tmp:
             cpu0 = time.process_time()
-            report = label(LabelConfig(), logs, Path(tmp) / "dataset", workers=1, quiet=True)
+            report = label(LabelConfig(), logs, Path(tmp) / "dataset", quiet=True)
             cpu = time.process_time() - cpu0
         if best is None or report["seconds"] < best[0]["seconds"]:
             best = (report, cpu)

@@ -24,6 +24,7 @@ import numpy as np
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.mcap.reader import read_metadata
+from l2m.errors import L2MError, invalid
 from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
@@ -35,18 +36,19 @@ from l2m.sim.world import WorldMap
 from .executor import run_units
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
+from .stage import execution, is_done, recipe_of
 
 REPORT_NAME = "collect.json"
 START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands
 
 
-class CollectError(Exception):
+class CollectError(L2MError):
     """The output directory holds logs that this configuration would not write."""
 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """What to collect. Every field but ``workers`` is recorded in each log's metadata."""
+    """What to collect. What shapes a log's bytes is recorded in its metadata (:attr:`CollectUnit.recipe`)."""
 
     maps: str = "train"  # map seeds: "train" (0-59), "test" (1000-1014), "A-B" or "A,B,C"
     walks_per_map: int = 20  # walks on each map (a walk is ~17 frames at the default WalkConfig)
@@ -56,7 +58,8 @@ class CollectConfig:
     policy: str = "random"  # walk policy, one of walk_policy.POLICIES
     walk: WalkConfig = field(default_factory=WalkConfig)
     flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
-    workers: int = 1  # processes (execution only: never changes the output bytes)
+    workers: int = execution(1)
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = []
@@ -76,8 +79,7 @@ class CollectConfig:
             problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
         if self.flush_every < 1 or self.workers < 1:
             problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
-        if problems:
-            raise ValueError("invalid collect config: " + "; ".join(problems))
+        invalid("collect config", problems)
 
     @property
     def map_seeds(self) -> list[int]:
@@ -101,7 +103,11 @@ class CollectUnit:
 
     @property
     def recipe(self) -> dict:
-        """Everything that determines this file's bytes; stored as the log's ``config`` metadata."""
+        """Everything that determines this file's bytes; stored as the log's ``config`` metadata.
+
+        A unit's own recipe, not the whole config: the map is the file's ``map_seed``
+        metadata, and ``maps`` or ``walks_per_map`` only choose which files exist.
+        """
         cfg = self.config
         return {
             "stage": "collect",
@@ -212,11 +218,8 @@ def _finished_counts(unit: CollectUnit) -> dict[str, int] | None:
     info, counts = meta.get(METADATA_NAME), meta.get(COUNTS_NAME)
     if info is None or counts is None:
         return None
-    if json.loads(info.get("config", "null")) != unit.recipe:
-        raise CollectError(
-            f"{path}: collected with another configuration than this run's; "
-            "use a new output directory or delete the file"
-        )
+    if not is_done(path, json.loads(info.get("config", "null")), unit.recipe, overwrite=unit.config.overwrite):
+        return None
     return {k: int(v) for k, v in counts.items()}
 
 
@@ -261,7 +264,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     report = {
         "stage": "collect",
         "out_dir": str(out_dir),
-        "config": dataclasses.asdict(config),
+        "config": recipe_of(config),
         "walks": totals.get("walks", 0),
         "frames": totals.get("frames", 0),
         "damage_events": totals.get("damage", 0),

@@ -17,14 +17,17 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from l2m.errors import L2MError, invalid
+
 from .collect import CollectConfig, collect
 from .evaluate import EvalConfig, evaluate
 from .label import label
 from .labels.backproject import LabelConfig
-from .train import TrainConfig, train
+from .stage import execution
+from .train_config import TrainConfig
 
 
-class DemoError(RuntimeError):
+class DemoError(L2MError):
     """A stage of the demo failed; the message names the stage and the problem."""
 
 
@@ -38,7 +41,10 @@ class DemoConfig:
     evaluate: EvalConfig = field(
         default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
     )
-    workers: int = 2  # processes for collect, label and evaluate
+    workers: int = execution(2)  # processes for collect, label and evaluate
+
+    def __post_init__(self) -> None:
+        invalid("DemoConfig", [f"workers must be >= 1, got {self.workers}"] if self.workers < 1 else [])
 
 
 def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=print) -> dict[str, Any]:
@@ -46,6 +52,8 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
 
     ``say`` receives one line per stage as it finishes (``print`` by default).
     """
+    from .train import train  # torch, only once the demo runs
+
     out = Path(out_dir)
     logs, dataset, model, evaluation = out / "logs", out / "dataset", out / "model", out / "eval"
     seconds: dict[str, float] = {}
@@ -56,7 +64,7 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
 
     t0 = time.perf_counter()
-    labelled = label(config.label, logs, dataset, workers=config.workers, quiet=quiet)
+    labelled = label(replace(config.label, workers=config.workers), logs, dataset, quiet=quiet)
     seconds["label"] = time.perf_counter() - t0
     if labelled.get("failed"):
         raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
@@ -68,7 +76,7 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
 
     t0 = time.perf_counter()
-    report = evaluate(config.evaluate, model / "best.pt", evaluation, workers=config.workers, quiet=quiet)
+    report = evaluate(replace(config.evaluate, workers=config.workers), model / "best.pt", evaluation, quiet=quiet)
     seconds["evaluate"] = time.perf_counter() - t0
     say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
     return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}

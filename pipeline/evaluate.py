@@ -22,8 +22,12 @@ through :func:`~l2m.pipeline.executor.run_units`:
 
 Maps are split hazard-dense / hazard-sparse by ``l2m.sim.mapgen.hazard_split``.
 Each unit writes its result JSON (and, for episodes, an MCAP replay with the
-/nav/ topics) atomically; the JSON is the completion mark, so a re-run skips
-finished units. The scorer reads ground truth; the agents never do.
+/nav/ topics) atomically; the JSON is the completion mark and holds the unit's
+recipe (:attr:`Unit.recipe`: the EvalConfig but the fields that only choose
+units, the checkpoint's sha256 where the unit runs the model, the result
+version). A re-run skips the finished units whose recipe matches and refuses,
+before running anything, a result recorded with another recipe (``overwrite``
+recomputes it). The scorer reads ground truth; the agents never do.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import contextlib
 import json
 import math
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +45,9 @@ import pyastar2d
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.replay_log import ReplayWriter
 from l2m.datasets.walk_log import WalkEvent
+from l2m.errors import ConfigError, L2MError, invalid
+from l2m.datasets.manifest import sha256_file
+from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
@@ -52,12 +59,14 @@ from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
 from .nav.mapping import GlobalMap
 from .nav.planning import PlannerConfig, smooth_path
 from .progress import stage_progress
+from .stage import execution, is_done, recipe_of, selection
 from .views.report import aggregate, write_markdown, write_plots
 
 TASKS = ("exploration", "navigation", "segmentation")
+RESULT_VERSION = 1  # of the episode protocol and the result JSON: bump it when either changes
 
 
-class EvaluateError(ValueError):
+class EvaluateError(L2MError):
     """A bad evaluation setting or input (one line, naming the problem)."""
 
 
@@ -65,18 +74,18 @@ class EvaluateError(ValueError):
 class EvalConfig:
     """Every figure of the protocol. Episodes depend only on this, the map and the model."""
 
-    maps: str = "test"  # map spec: test, train, A-B or A,B,C
-    tasks: tuple[str, ...] = TASKS
-    runs: int = 5  # exploration episodes per map
-    exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance")
+    maps: str = selection("test")  # map spec: test, train, A-B or A,B,C
+    tasks: tuple[str, ...] = selection(TASKS)  # exploration, navigation, segmentation
+    runs: int = selection(5)  # exploration episodes per map
+    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance"))  # agents run in exploration
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
     coverage_every: int = 10  # steps between samples of the explored-area curve
-    navigation_agents: tuple[str, ...] = ("nav", "nav-replan1", "nav+affordance")
+    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance"))  # agents run in navigation
     navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
     success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
     navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
-    damage_budgets: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, math.inf)
+    damage_budgets: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, math.inf)  # the report's success-vs-damage curve
     segmentation_frames: int = 40  # frames per map, from random free poses
     resolution: str = "96x72"  # camera image size
     monsters: bool = True  # dynamic hazards on
@@ -85,12 +94,19 @@ class EvalConfig:
     costmap_every: int = 10  # steps between /nav/costmap messages in the replay
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
+    workers: int = execution(1)
+    threads: int = execution(1)  # one per process: at batch 1 two threads on two busy cores ran 20x slower
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = []
         try:
             parse_map_spec(self.maps)
         except MapSpecError as exc:
+            problems.append(str(exc))
+        try:
+            PinholeCamera.from_resolution(self.resolution)
+        except ConfigError as exc:
             problems.append(str(exc))
         bad_tasks = [t for t in self.tasks if t not in TASKS]
         if bad_tasks or not self.tasks:
@@ -102,16 +118,17 @@ class EvalConfig:
             not n.startswith("nav") for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*, navigation agents nav*")
-        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every"):
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "workers"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        if problems:
-            raise EvaluateError("invalid EvalConfig: " + "; ".join(problems))
+        if self.threads < 0:
+            problems.append(f"threads must be >= 0, got {self.threads}")
+        invalid("EvalConfig", problems)
 
     @property
     def env(self) -> EnvConfig:
-        w, h = (int(v) for v in self.resolution.lower().split("x"))
-        return EnvConfig(width=w, height=h, monsters=self.monsters)
+        camera = PinholeCamera.from_resolution(self.resolution)
+        return EnvConfig(width=camera.width, height=camera.height, monsters=self.monsters)
 
     def needs_model(self) -> bool:
         agents = (self.exploration_agents if "exploration" in self.tasks else ()) + (
@@ -120,9 +137,8 @@ class EvalConfig:
         return "segmentation" in self.tasks or any(a.endswith("+affordance") for a in agents)
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["damage_budgets"] = [b if math.isfinite(b) else "inf" for b in self.damage_budgets]
-        return out
+        """The recipe of the whole evaluation (JSON-able; without the execution fields)."""
+        return recipe_of(self)
 
 
 @dataclass(frozen=True)
@@ -136,10 +152,25 @@ class Unit:
     out_dir: str = ""
     model_path: str | None = None
     config: EvalConfig = field(default_factory=EvalConfig)
+    model_sha256: str | None = None
 
     @property
     def name(self) -> str:
         return f"m{self.map_seed:04d}-r{self.run:02d}"
+
+    @property
+    def uses_model(self) -> bool:
+        return self.task == "segmentation" or self.agent.endswith("+affordance")
+
+    @property
+    def recipe(self) -> dict[str, Any]:
+        """Every input of this unit's result: stored in it, compared on a re-run."""
+        return {
+            "stage": "evaluate",
+            "result_version": RESULT_VERSION,
+            "model_sha256": self.model_sha256 if self.uses_model else None,
+            "config": recipe_of(self.config, per_unit=True),
+        }
 
     def result_path(self) -> Path:
         return Path(self.out_dir) / "episodes" / self.task / (self.agent or "model") / f"{self.name}.json"
@@ -156,7 +187,7 @@ def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
 _MODELS: dict[str, Any] = {}  # checkpoint path -> loaded network, one per worker process
 
 
-def _model(path: str):
+def _model(path: str, threads: int = 1):
     """The network of a checkpoint, loaded once per process, batch norm folded in for inference.
 
     Inference here is one frame at a time, interleaved with the sim: one torch
@@ -167,16 +198,17 @@ def _model(path: str):
         import torch  # only where a model is used
         from l2m.models.inference import load_model
 
-        torch.set_num_threads(1)
+        if threads:
+            torch.set_num_threads(threads)
         _MODELS[path] = load_model(path, fuse=True)
     return _MODELS[path]
 
 
-def model_affordance(path: str):
+def model_affordance(path: str, threads: int = 1):
     """The affordance callable of a checkpoint: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
     from l2m.models.inference import predict
 
-    model = _model(path)
+    model = _model(path, threads)
     return lambda rgbd: predict(model, rgbd)
 
 
@@ -201,17 +233,37 @@ def shortest_safe_path_length(world, start: tuple[float, float], goal: tuple[flo
     return float(np.hypot(*np.diff(pts, axis=0).T).sum() * GRID_RES)
 
 
+def stored_result(path: Path) -> dict[str, Any] | None:
+    """The result JSON at ``path``; None if there is none or it cannot be read (it is then recomputed)."""
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return result if isinstance(result, dict) else None
+
+
 def run_unit(unit: Unit) -> dict[str, Any]:
-    """Run one unit unless its result exists; return the result (the executor's ``fn``)."""
+    """Run one unit unless its result with the same recipe exists; return the result (the executor's ``fn``)."""
     path = unit.result_path()
-    if path.exists():
-        return json.loads(path.read_text())
+    recipe = unit.recipe
+    stored = stored_result(path)
+    if stored is not None and stored.get("recipe") == recipe:
+        return stored
     if unit.task == "segmentation":
         result = _segmentation(unit)
     else:
         result = _episode(unit)
+    result["recipe"] = recipe
     write_json_atomic(path, result)
     return result
+
+
+def refuse_other_recipes(units: list[Unit], overwrite: bool) -> None:
+    """Raise ``RecipeMismatch`` for the first stored result with another recipe than its unit's (unless ``overwrite``)."""
+    for unit in units:
+        stored = stored_result(unit.result_path())
+        if stored is not None:
+            is_done(unit.result_path(), stored.get("recipe"), unit.recipe, overwrite=overwrite)
 
 
 def _episode(unit: Unit) -> dict[str, Any]:
@@ -220,7 +272,7 @@ def _episode(unit: Unit) -> dict[str, Any]:
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
+    affordance = model_affordance(unit.model_path, config.threads) if unit.agent.endswith("+affordance") else None
     agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
@@ -330,7 +382,7 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
-    model = _model(unit.model_path)
+    model = _model(unit.model_path, config.threads)
     rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
     tp = fp = fn = tn = 0
     for k in range(config.segmentation_frames):
@@ -361,11 +413,11 @@ def _torch_threads() -> int | None:
     return None if torch is None else torch.get_num_threads()
 
 
-def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) -> list[Unit]:
+def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path, model_sha256: str | None = None) -> list[Unit]:
     """Every unit of the evaluation, in a fixed order."""
     seeds = parse_map_spec(config.maps)
     units = []
-    base = dict(out_dir=str(out_dir), model_path=model_path, config=config)
+    base = dict(out_dir=str(out_dir), model_path=model_path, config=config, model_sha256=model_sha256)
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, **base) for s in seeds]
     if "navigation" in config.tasks:
@@ -385,25 +437,27 @@ def evaluate(
     model_path: str | Path | None,
     out_dir: str | Path,
     *,
-    workers: int = 1,
     quiet: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
     out = Path(out_dir)
+    model_sha256 = None
     if config.needs_model():
         if model_path is None:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
         from l2m.models.inference import read_checkpoint
 
         read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
+        model_sha256 = sha256_file(model_path)
     model = None if model_path is None else str(model_path)
-    units = plan_units(config, model, out)
+    units = plan_units(config, model, out, model_sha256)
+    refuse_other_recipes(units, config.overwrite)
     results = []
     threads = _torch_threads()
     try:
         with stage_progress(quiet=quiet) as progress:
             task = progress.add_task("evaluate", total=len(units), rate="")
-            for unit, result in run_units(run_unit, units, workers):
+            for unit, result in run_units(run_unit, units, config.workers):
                 results.append(result)
                 progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
     finally:
@@ -414,6 +468,7 @@ def evaluate(
     report = aggregate(results, config)
     report["model"] = model
     report["config"] = config.to_json()
+    report["recipe"] = {"stage": "evaluate", "result_version": RESULT_VERSION, "model_sha256": model_sha256, "config": config.to_json()}
     write_json_atomic(out / "report.json", report)
     write_plots(report, out)
     with atomic_path(out / "report.md") as tmp:

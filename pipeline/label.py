@@ -1,12 +1,15 @@
 """Stage 2, label: MCAP walk logs -> Parquet shards of back-projected partial labels (DESIGN.md §5, §6, §12).
 
-    report = label(LabelConfig(), "runs/logs", "runs/dataset", workers=2)
+    report = label(LabelConfig(workers=2), "runs/logs", "runs/dataset")
 
 Work unit = one log = one shard, ``data/shard-<log stem>.parquet``, written
-under a temporary name and renamed when complete. A re-run skips every shard
-whose footer records the same source log (sha256), label config and schema
-version, and redoes the rest, so a killed run, resumed, ends with the same
-bytes. The manifest is written last, after the card and ``label.json``.
+under a temporary name and renamed when complete. A shard's footer records its
+recipe (:func:`shard_recipe`: the schema version, the source log's sha256 and
+the label config). A re-run skips every shard whose recipe matches and labels
+the missing ones, so a killed run, resumed, ends with the same bytes; a shard
+with another recipe is refused, before anything is written, with one line
+naming it and the first differing field, or relabelled with ``overwrite``. The
+manifest is written last, after the card and ``label.json``.
 
 The labels come from agent-side data only (:func:`agent_inputs`: depth,
 intrinsics, estimated poses, damage and bump feedback). The log is read once
@@ -46,14 +49,16 @@ from l2m.datasets.shards import (
     shard_name,
 )
 from l2m.datasets.walk_log import Walk, read_walks
+from l2m.errors import L2MError
 from l2m.sim.camera import PinholeCamera
 
 from .executor import run_units
 from .labels.backproject import LabelConfig, label_walk
 from .progress import stage_progress
+from .stage import is_done
 
 
-class LabelError(Exception):
+class LabelError(L2MError):
     """The label stage cannot start: no logs, or an output directory it must not write into."""
 
 
@@ -77,6 +82,11 @@ def agent_inputs(walk: Walk) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     damage = np.array([f.feedback.damage for f in frames], dtype=np.float64)
     bump = np.array([f.feedback.bump for f in frames], dtype=bool)
     return depth, poses, damage, bump, walk.camera
+
+
+def shard_recipe(schema_version: str, extra: dict) -> dict:
+    """What a shard is made from: the schema version, the source log's sha256 and the label config."""
+    return {"schema_version": schema_version, "source_sha256": extra.get("source_sha256"), "label_config": extra.get("label_config")}
 
 
 def label_unit(unit: LabelUnit) -> dict:
@@ -118,15 +128,29 @@ def label_unit(unit: LabelUnit) -> dict:
 
 
 def _finished(shard: Path, extra: dict) -> dict | None:
-    """The shard's counts if it is complete and made from this very log and config, else None."""
+    """The shard's counts if it is complete and made from this very recipe, else None."""
     if not shard.is_file():
         return None
     try:
         done = read_counts(shard)
     except DatasetError:
         return None
-    same = all(done["extra"].get(k) == v for k, v in extra.items())
-    return done if same and done["schema_version"] == SCHEMA_VERSION else None
+    same = shard_recipe(done["schema_version"], done["extra"]) == shard_recipe(SCHEMA_VERSION, extra)
+    return done if same and done["extra"].get("source_log") == extra["source_log"] else None
+
+
+def _refuse_other_recipes(units: list[LabelUnit], overwrite: bool) -> None:
+    """Raise ``RecipeMismatch`` for the first finished shard made from another recipe (unless ``overwrite``)."""
+    for unit in units:
+        shard = Path(unit.shard)
+        if not shard.is_file():
+            continue
+        try:
+            done = read_counts(shard)
+        except DatasetError:
+            continue  # a damaged shard is labelled again
+        current = shard_recipe(SCHEMA_VERSION, {"source_sha256": sha256_file(unit.log), "label_config": unit.config})
+        is_done(shard, shard_recipe(done["schema_version"], done["extra"]), current, overwrite=overwrite)
 
 
 def _write_shard(log: Path, shard: Path, config: LabelConfig, extra: dict) -> None:
@@ -168,11 +192,12 @@ def _write_shard(log: Path, shard: Path, config: LabelConfig, extra: dict) -> No
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
-def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, workers: int = 1, *, quiet: bool = False) -> dict:
+def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, *, quiet: bool = False) -> dict:
     """Label every ``*.mcap`` log in ``logs_dir`` into the dataset directory ``out_dir``; returns the report.
 
     The report (also ``out_dir/label.json``) lists failed logs under ``failed``;
-    the caller decides the exit status.
+    the caller decides the exit status. If every log fails, nothing is written
+    and ``LabelError`` names the first failure.
     """
     logs_dir, out = Path(logs_dir), Path(out_dir)
     logs = sorted(p for p in logs_dir.glob("*.mcap") if p.is_file()) if logs_dir.is_dir() else []
@@ -181,17 +206,18 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
     if out.resolve() == logs_dir.resolve():
         raise LabelError(f"{out}: the dataset directory must not be the logs directory")
     data = out / DATA_DIR
-    data.mkdir(parents=True, exist_ok=True)
+    existed = [d for d in (out, data) if d.exists()]
+    units = [LabelUnit(str(log), str(out / shard_name(log.name)), config.to_dict()) for log in logs]
+    _refuse_other_recipes(units, config.overwrite)
     # Until this run's manifest is written last, the directory is not a finished dataset.
     (out / MANIFEST_NAME).unlink(missing_ok=True)
-    units = [LabelUnit(str(log), str(out / shard_name(log.name)), config.to_dict()) for log in logs]
-    removed = _remove_stale(data, {Path(u.shard).name for u in units})
+    removed = _remove_stale(data, {Path(u.shard).name for u in units}) if data.is_dir() else []
 
     start = time.perf_counter()
     results, frames_done = [], 0
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task("label", total=len(units), rate="")
-        for _, result in run_units(label_unit, units, workers):
+        for _, result in run_units(label_unit, units, config.workers):
             results.append(result)
             frames_done += result["frames"]
             if result["error"]:
@@ -208,6 +234,11 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
         if r["error"]:  # a shard left by an earlier run of a log that now fails is no longer its label
             (data / r["shard"]).unlink(missing_ok=True)
     failed = [{"log": r["log"], "error": r["error"]} for r in results if r["error"]]
+    if not good:
+        for d in (data, out):  # the directories this run made, left empty by the failed logs
+            if d not in existed and d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
+        raise LabelError(failure_line(failed, len(results)))
     report = _report(config, logs_dir, out, good, failed, removed, frames_done, seconds)
     write_json_atomic(out / REPORT_NAME, report)
     if good:
@@ -216,6 +247,13 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
         write_card(out, entries, report, width=width, height=height)
         write_manifest(out, entries, width=width, height=height, K=K, label_config=config.to_dict())
     return report
+
+
+def failure_line(failed: list[dict], logs: int) -> str:
+    """One line for the logs that failed: the error of one, else their names and the first error."""
+    if len(failed) == 1:
+        return f"1 of {logs} logs failed: {failed[0]['error']}"
+    return f"{len(failed)} of {logs} logs failed: {', '.join(f['log'] for f in failed)}; the first: {failed[0]['error']}"
 
 
 def _remove_stale(data: Path, wanted: set[str]) -> list[str]:

@@ -25,19 +25,17 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from l2m.datasets.files import atomic_path
+from l2m.datasets.manifest import MANIFEST_NAME, sha256_file
 from l2m.datasets.shards import open_dataset, split_maps
 from l2m.datasets.torch_data import ShardDataset
+from l2m.errors import L2MError
 from l2m.models import (
-    ARCHS,
     CHECKPOINT_FORMAT,
-    DEFAULT_ARCH,
-    DTYPES,
     IN_CHANNELS,
     ModelError,
     RGBDNet,
@@ -53,56 +51,14 @@ from l2m.models import (
 from torch.utils.data import DataLoader
 
 from .progress import stage_progress
+from .stage import is_done, recipe_of
+from .train_config import TrainConfig
 
 LAST, BEST, LOG = "last.pt", "best.pt", "train.json"
-# Options that shape the result: a resumed run must use the same ones.
-RUN_DEFINING = ("arch", "epochs", "batch_size", "lr", "weight_decay", "warmup_fraction", "seed", "workers", "threads", "val_fraction", "hflip")
 
 
-class TrainError(Exception):
+class TrainError(L2MError):
     """A training run that cannot start or continue; the message is one line."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Options of the train stage (the command line mirrors them)."""
-
-    arch: str = DEFAULT_ARCH  # network, one of l2m.models.ARCHS
-    epochs: int = 10  # passes over the training maps
-    batch_size: int = 32  # frames per optimiser step
-    lr: float = 2e-3  # peak AdamW learning rate
-    weight_decay: float = 1e-4  # AdamW decoupled weight decay
-    warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
-    seed: int = 0  # weights, data order and flips all derive from it
-    workers: int = 0  # DataLoader processes decoding shards; 0 = in this process (on 2 cores a worker costs the compute threads more than it saves)
-    threads: int = 0  # torch compute threads (0 = torch's default, one per core; 1 is faster on a busy machine)
-    val_fraction: float = 0.2  # share of maps (never frames) held out for validation
-    hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
-    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
-    resume: bool = False  # continue OUT/last.pt instead of refusing to overwrite it
-
-    def validate(self) -> None:
-        problems = []
-        if self.arch not in ARCHS:
-            problems.append(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
-        if self.epochs < 1:
-            problems.append(f"epochs must be >= 1, got {self.epochs}")
-        if self.batch_size < 1:
-            problems.append(f"batch_size must be >= 1, got {self.batch_size}")
-        if not self.lr > 0:
-            problems.append(f"lr must be positive, got {self.lr}")
-        if self.workers < 0:
-            problems.append(f"workers must be >= 0, got {self.workers}")
-        if self.threads < 0:
-            problems.append(f"threads must be >= 0, got {self.threads}")
-        if not 0 < self.val_fraction < 1:
-            problems.append(f"val_fraction must be in (0, 1), got {self.val_fraction}")
-        if not 0 <= self.warmup_fraction < 1:
-            problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
-        if self.dtype not in DTYPES:
-            problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
-        if problems:
-            raise TrainError("; ".join(problems))
 
 
 def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
@@ -118,8 +74,10 @@ def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Itera
 
 
 def frame_loader(dataset: ShardDataset, workers: int) -> DataLoader:
-    """Frames one by one from ``workers`` decoding processes (re-created per epoch, so ``set_epoch`` reaches them)."""
-    return DataLoader(dataset, batch_size=None, num_workers=workers, prefetch_factor=64 if workers else None)
+    """Frames one by one from ``workers`` decoding processes, or this one at ``workers=1``
+    (re-created per epoch, so ``set_epoch`` reaches them)."""
+    processes = workers if workers > 1 else 0
+    return DataLoader(dataset, batch_size=None, num_workers=processes, prefetch_factor=64 if processes else None)
 
 
 def input_statistics(dataset: ShardDataset, workers: int) -> tuple[int, torch.Tensor, torch.Tensor]:
@@ -205,7 +163,12 @@ def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, d
     return counts.summary()
 
 
-def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input_size: list[int], maps: dict[str, list[int]]) -> None:
+def run_recipe(config: TrainConfig, dataset_sha256: str) -> dict[str, Any]:
+    """What a run's weights are made from: the dataset (its manifest's sha256, which lists every shard's) and the config."""
+    return {"dataset_sha256": dataset_sha256, **recipe_of(config)}
+
+
+def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input_size: list[int], maps: dict[str, list[int]], dataset_sha256: str) -> None:
     """Refuse, in one line, a checkpoint that this run cannot continue."""
     if ckpt["arch"] != config.arch:
         raise TrainError(f"{path} holds a {ckpt['arch']} model, this run asks for {config.arch}: pass --arch {ckpt['arch']} or choose another --out")
@@ -214,9 +177,7 @@ def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input
         raise TrainError(f"{path} was trained at {trained} px, this dataset is {asked} px: choose another --out")
     if ckpt["maps"] != maps:
         raise TrainError(f"{path} was trained on other maps ({ckpt['maps']}): resume it on the same dataset or choose another --out")
-    differ = [f"{k}={ckpt['config'][k]!r} (now {getattr(config, k)!r})" for k in RUN_DEFINING if ckpt["config"].get(k) != getattr(config, k)]
-    if differ:
-        raise TrainError(f"{path} was trained with {', '.join(differ)}: resume with the same options or choose another --out")
+    is_done(path, {"dataset_sha256": ckpt.get("dataset_sha256"), **ckpt["config"]}, run_recipe(config, dataset_sha256), overwrite=False)
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -262,9 +223,9 @@ def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, 
 
     Returns a small report: architecture, dtype, parameters, maps, frames,
     epochs done, best epoch and validation metrics. Raises ``TrainError`` (or
-    ``DatasetError`` for a bad dataset) with a one-line message.
+    ``DatasetError`` for a bad dataset, ``RecipeMismatch`` for a resume with
+    another recipe) with a one-line message.
     """
-    config.validate()
     threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -280,6 +241,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
 
     # Data: split by map, never by frame.
     info = open_dataset(dataset_dir)
+    dataset_sha256 = sha256_file(dataset_dir / MANIFEST_NAME)
     train_maps, val_maps = (sorted(int(m) for m in part) for part in split_maps(info.map_seeds, config.val_fraction))
     if not train_maps or not val_maps:
         raise TrainError(f"{dataset_dir}: {len(info.map_seeds)} map(s); validation holds out whole maps, so training needs at least 2")
@@ -289,14 +251,14 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     val_set = ShardDataset(dataset_dir, maps=val_maps, shuffle=False, seed=config.seed)
 
     ckpt = None
-    if last_path.exists():
+    if last_path.exists() and not config.overwrite:
         if not config.resume:
-            raise TrainError(f"{last_path} exists: pass --resume to continue that run, or choose another --out")
+            raise TrainError(f"{last_path} exists: pass --resume to continue that run, --overwrite to start again, or choose another --out")
         try:
             ckpt = read_checkpoint(last_path)
         except ModelError as exc:
             raise TrainError(str(exc)) from None
-        check_resumable(ckpt, last_path, config, input_size, maps)
+        check_resumable(ckpt, last_path, config, input_size, maps, dataset_sha256)
     dtype = resolve_dtype(config.dtype)
 
     # Model: weights from the seed, or from the checkpoint.
@@ -336,8 +298,9 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
         "arch": config.arch,
         "input_size": input_size,
         "normalisation": {"mean": model.input_mean.flatten().tolist(), "std": model.input_std.flatten().tolist()},
-        "config": {k: v for k, v in asdict(config).items() if k != "resume"},
+        "config": recipe_of(config),
         "maps": maps,
+        "dataset_sha256": dataset_sha256,
         "train_frames": train_frames,
         "dtype": dtype,
         "torch_version": str(torch.__version__),
@@ -408,7 +371,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     }
 
 
-def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 0) -> dict[str, Any]:
+def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 1) -> dict[str, Any]:
     """Segmentation metrics of a checkpoint on a dataset's frames (e.g. one collected on test maps).
 
     maps: which map seeds to use (default: every map of the dataset).

@@ -16,6 +16,7 @@ from l2m.datasets import topics as T
 from l2m.datasets.mcap.reader import read_metadata
 from l2m.datasets.walk_log import read_walks
 from l2m.pipeline.collect import CollectConfig, CollectError, collect, plan_units
+from l2m.pipeline.stage import RecipeMismatch
 from l2m.pipeline.nav.walk_policy import RandomGoalWalk, WalkConfig, floor_points
 from l2m.pipeline.views.inspect_log import inspect_log
 from l2m.sim.camera import PinholeCamera, world_to_camera
@@ -55,8 +56,16 @@ def test_collect_writes_walks_that_follow_the_protocol(tmp_path):
 
     again = collect(CollectConfig(**SMALL), tmp_path, quiet=True)
     assert (again["files_written"], again["files_skipped"], again["frames"]) == (0, 2, frames)
-    with pytest.raises(CollectError, match="m0000-w0000-0001.mcap: collected with another configuration"):
+    log = tmp_path / "m0000-w0000-0001.mcap"
+    first = log.read_bytes()
+    with pytest.raises(RecipeMismatch, match=r"m0000-w0000-0001.mcap: recorded with seed 0, this run has 1; use --overwrite or another --out$"):
         collect(CollectConfig(**(SMALL | {"seed": 1})), tmp_path, quiet=True)
+    assert log.read_bytes() == first
+    with pytest.raises(RecipeMismatch, match=r"recorded with walk.max_steps 80, this run has 40;"):
+        collect(CollectConfig(**(SMALL | {"walk": WalkConfig(max_steps=40)})), tmp_path, quiet=True)
+    redone = collect(CollectConfig(**(SMALL | {"seed": 1, "overwrite": True})), tmp_path, quiet=True)
+    assert (redone["files_written"], redone["files_skipped"]) == (2, 0) and log.read_bytes() != first
+    assert collect(CollectConfig(**(SMALL | {"seed": 1})), tmp_path, quiet=True)["files_skipped"] == 2
 
 
 def test_walks_grouped_into_other_files_are_refused_other_maps_are_not(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,10 @@ import torch
 from l2m.datasets import replay_log as nav_topics
 from l2m.models.inference import CHECKPOINT_FORMAT
 from l2m.models.unet import build_model
+from l2m.datasets.manifest import sha256_file
+from l2m.errors import ConfigError
 from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, relative_goal
+from l2m.pipeline.stage import RecipeMismatch
 from l2m.pipeline.nav.agents import make_agent
 from l2m.sim.env import Env
 from l2m.sim.rooms import build_room
@@ -122,9 +126,43 @@ def test_tiny_evaluation_writes_report_plots_replays_and_resumes(tmp_path, tiny_
 
 
 def test_bad_settings_are_refused_in_one_line(tmp_path):
-    with pytest.raises(EvaluateError, match="unknown agent"):
+    with pytest.raises(ConfigError, match="unknown agent"):
         EvalConfig(exploration_agents=("ppo",))
+    with pytest.raises(ConfigError, match="resolution must look like 96x72, got '9x'"):
+        EvalConfig(resolution="9x")
     with pytest.raises(EvaluateError, match="needs a model|need a model"):
         evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
     with pytest.raises(Exception, match="no such checkpoint"):
         evaluate(EvalConfig(maps="1000"), tmp_path / "missing.pt", tmp_path, quiet=True)
+
+
+def test_a_rerun_with_another_model_or_episode_length_is_refused_or_recomputed_with_overwrite(tmp_path, tiny_checkpoint):
+    one = replace(TINY, tasks=("navigation",), navigation_agents=("nav", "nav+affordance"))
+    evaluate(one, tiny_checkpoint, tmp_path, quiet=True)
+    result = tmp_path / "episodes" / "navigation" / "nav+affordance" / "m1000-r00.json"
+    baseline = tmp_path / "episodes" / "navigation" / "nav" / "m1000-r00.json"
+    first = {p: p.read_bytes() for p in (result, baseline)}
+    torch.manual_seed(1)
+    other = tmp_path / "other.pt"
+    torch.save({**torch.load(tiny_checkpoint, weights_only=False), "model": build_model("unet-small").state_dict()}, other)
+    old_sha, new_sha = sha256_file(tiny_checkpoint), sha256_file(other)
+
+    with pytest.raises(RecipeMismatch) as info:
+        evaluate(one, other, tmp_path, quiet=True)
+    assert str(info.value) == (
+        f"{result}: recorded with model_sha256 {old_sha[:12]}…, this run has {new_sha[:12]}…; use --overwrite or another --out"
+    )
+    with pytest.raises(RecipeMismatch, match=r"nav/m1000-r00.json: recorded with config.navigation_steps 25, this run has 30; use --overwrite"):
+        evaluate(replace(one, navigation_steps=30), tiny_checkpoint, tmp_path, quiet=True)
+    assert {p: p.read_bytes() for p in first} == first  # refused before anything ran
+    assert json.loads((tmp_path / "report.json").read_text())["recipe"]["model_sha256"] == old_sha
+
+    # --overwrite recomputes what the new model changes; the geometric baseline never read the model and is kept.
+    report = evaluate(replace(one, overwrite=True), other, tmp_path, quiet=True)
+    assert json.loads(result.read_text())["recipe"]["model_sha256"] == new_sha and baseline.read_bytes() == first[baseline]
+    assert report["recipe"]["model_sha256"] == new_sha
+    assert json.loads((tmp_path / "report.json").read_text())["recipe"]["config"]["navigation_steps"] == 25
+    # A subset of the units (fewer agents) reuses them: which units run is not part of a unit's recipe.
+    kept = result.stat().st_mtime_ns
+    evaluate(replace(one, navigation_agents=("nav+affordance",)), other, tmp_path, quiet=True)
+    assert result.stat().st_mtime_ns == kept

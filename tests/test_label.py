@@ -17,6 +17,7 @@ from l2m.datasets.errors import DatasetError
 from l2m.datasets.shards import decode_table, open_dataset
 from l2m.datasets.walk_log import WalkLogWriter, read_walks
 from l2m.pipeline.label import LabelError, agent_inputs, label
+from l2m.pipeline.stage import RecipeMismatch
 from l2m.pipeline.labels.backproject import LabelConfig, label_walk
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import Feedback, Observation, StepInfo
@@ -68,7 +69,7 @@ def test_labels_come_from_agent_side_data_only(walk_logs, dataset):
     np.testing.assert_array_equal(rows["weight"], np.concatenate([e[1] for e in expected]))
 
 
-def test_a_rerun_skips_finished_shards_and_a_new_config_relabels(walk_logs, dataset, tmp_path):
+def test_a_rerun_skips_finished_shards_and_a_new_config_is_refused_or_relabelled_with_overwrite(walk_logs, dataset, tmp_path):
     out, _ = dataset
     before = {p.name: p.read_bytes() for p in sorted((out / "data").iterdir())}
     manifest = (out / "manifest.json").read_bytes()
@@ -76,14 +77,18 @@ def test_a_rerun_skips_finished_shards_and_a_new_config_relabels(walk_logs, data
     assert again["shards_skipped"] == 6 and again["shards_written"] == 0 and again["frames_labelled_now"] == 0
     assert {p.name: p.read_bytes() for p in sorted((out / "data").iterdir())} == before
     assert (out / "manifest.json").read_bytes() == manifest
-    # Another label config makes every shard stale; a log gone from the logs directory takes its shard along.
+    # Another label config is refused; with overwrite it relabels every shard, and a log gone from the logs directory takes its shard along.
     logs = tmp_path / "logs"
     logs.mkdir()
     for log in sorted(walk_logs.glob("*.mcap"))[:-1]:
         shutil.copy(log, logs / log.name)
     copy = tmp_path / "dataset"
     shutil.copytree(out, copy)
-    changed = label(LabelConfig(navigable_radius=0.2), logs, copy, quiet=True)
+    manifest = (copy / "manifest.json").read_bytes()
+    with pytest.raises(RecipeMismatch, match=r"\.parquet: recorded with label_config\.navigable_radius 0\.25, this run has 0\.2; use --overwrite"):
+        label(LabelConfig(navigable_radius=0.2), logs, copy, quiet=True)
+    assert (copy / "manifest.json").read_bytes() == manifest  # refused before anything was touched
+    changed = label(LabelConfig(navigable_radius=0.2, overwrite=True), logs, copy, quiet=True)
     assert changed["shards_written"] == 5 and changed["shards_skipped"] == 0
     assert changed["stale_shards_removed"] == [f"shard-{sorted(walk_logs.glob('*.mcap'))[-1].stem}.parquet"]
     assert open_dataset(copy).label_config["navigable_radius"] == 0.2 and len(list((copy / "data").iterdir())) == 5

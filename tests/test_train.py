@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -15,6 +16,8 @@ import torch
 from l2m.datasets.manifest import ShardFile, sha256_file, write_manifest
 from l2m.datasets.shards import ShardWriter, shard_name
 from l2m.models import build_model, load_model, masked_bce, read_checkpoint
+from l2m.errors import ConfigError
+from l2m.pipeline.stage import RecipeMismatch, first_difference, recipe_of
 from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, train
 from l2m.sim.camera import PinholeCamera
 
@@ -83,7 +86,7 @@ def dataset(tmp_path_factory) -> Path:
     return write_dataset(tmp_path_factory.mktemp("shards") / "dataset")
 
 
-TINY = dict(epochs=2, batch_size=8, lr=3e-3, workers=0)
+TINY = dict(epochs=2, batch_size=8, lr=3e-3)
 
 
 def state_dicts_equal(a: dict, b: dict) -> bool:
@@ -126,7 +129,7 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     best = load_model(tmp_path / "run" / "best.pt")
     assert best.arch == "unet-small"
     assert min(r["val_loss"] for r in lines) == read_checkpoint(tmp_path / "run" / "best.pt")["metrics"]["val_loss"]
-    evaluated = evaluate_checkpoint(tmp_path / "run" / "best.pt", dataset, maps=report["val_maps"], workers=0)
+    evaluated = evaluate_checkpoint(tmp_path / "run" / "best.pt", dataset, maps=report["val_maps"])
     assert evaluated["loss"] == pytest.approx(read_checkpoint(tmp_path / "run" / "best.pt")["metrics"]["val_loss"], rel=1e-4)
     # The normalisation statistics are the training set's, not the defaults.
     assert float(best.input_std[0, 3]) != 1.0
@@ -137,12 +140,12 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     assert state_dicts_equal(read_checkpoint(tmp_path / "run" / "last.pt")["model"], last["model"])
 
 
-def test_bad_options_are_all_named_in_one_message(dataset: Path, tmp_path: Path) -> None:
-    with pytest.raises(TrainError, match="epochs must be >= 1, got 0; lr must be positive, got -1") as info:
-        train(TrainConfig(epochs=0, lr=-1), dataset, tmp_path / "run", quiet=True)
-    assert "arch" not in str(info.value) and not (tmp_path / "run").exists()
-    with pytest.raises(TrainError, match="unet-small, unet-resnet18"):
-        train(TrainConfig(arch="vgg"), dataset, tmp_path / "run", quiet=True)
+def test_bad_options_are_all_named_in_one_message() -> None:
+    with pytest.raises(ConfigError, match="epochs must be >= 1, got 0; lr must be positive, got -1") as info:
+        TrainConfig(epochs=0, lr=-1)
+    assert "arch" not in str(info.value)
+    with pytest.raises(ConfigError, match="unet-small, unet-resnet18"):
+        TrainConfig(arch="vgg")
 
 
 def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, tmp_path: Path) -> None:
@@ -154,8 +157,36 @@ def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, 
     other_size = write_dataset(tmp_path / "wide", width=40, height=24)
     with pytest.raises(TrainError, match="trained at 32x24 px, this dataset is 40x24 px"):
         train(TrainConfig(**{**TINY, "epochs": 1}, resume=True), other_size, out, quiet=True)
-    with pytest.raises(TrainError, match="lr=0.003"):
+    with pytest.raises(RecipeMismatch, match=r"last.pt: recorded with lr 0.003, this run has 0.001; use --overwrite or another --out$"):
         train(TrainConfig(**{**TINY, "epochs": 1, "lr": 1e-3}, resume=True), dataset, out, quiet=True)
+    relabelled = write_dataset(tmp_path / "relabelled", frames_per_map=9)  # the same maps and size, other shards
+    with pytest.raises(RecipeMismatch, match=r"last.pt: recorded with dataset_sha256 [0-9a-f]{12}…, this run has [0-9a-f]{12}…; use --overwrite"):
+        train(TrainConfig(**{**TINY, "epochs": 1}, resume=True), relabelled, out, quiet=True)
+    # Execution fields are not part of the recipe: another thread count resumes.
+    assert train(TrainConfig(**{**TINY, "epochs": 1}, threads=1, resume=True), dataset, out, quiet=True)["epochs"] == 1
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"arch": "unet-resnet18"}, {"epochs": 3}, {"batch_size": 4}, {"lr": 1e-3}, {"weight_decay": 0.0}, {"warmup_fraction": 0.1},
+     {"seed": 1}, {"val_fraction": 0.3}, {"hflip": False}, {"dtype": "fp32"}],
+)
+def test_every_result_defining_field_is_in_the_recipe(change: dict) -> None:
+    base = recipe_of(TrainConfig(**TINY))
+    assert first_difference(base, recipe_of(TrainConfig(**{**TINY, **change})))[0] == next(iter(change))
+    for execution in ({"workers": 2}, {"threads": 1}, {"resume": True}, {"overwrite": True}):
+        assert recipe_of(TrainConfig(**{**TINY, **execution})) == base
+
+
+def test_a_field_added_later_is_part_of_the_recipe_without_editing_a_list(dataset: Path, tmp_path: Path) -> None:
+    """A copy of TrainConfig with one more field: resuming with another value of it is refused, by name."""
+    with_momentum = dataclasses.make_dataclass("TrainConfigV2", [("momentum", float, 0.9)], bases=(TrainConfig,), frozen=True)
+    out = tmp_path / "run"
+    train(with_momentum(**{**TINY, "epochs": 1}), dataset, out, quiet=True)
+    assert read_checkpoint(out / "last.pt")["config"]["momentum"] == 0.9
+    with pytest.raises(RecipeMismatch, match="recorded with momentum 0.9, this run has 0.5"):
+        train(with_momentum(**{**TINY, "epochs": 1}, momentum=0.5, resume=True), dataset, out, quiet=True)
+    assert train(with_momentum(**{**TINY, "epochs": 1}, resume=True), dataset, out, quiet=True)["epochs"] == 1
 
 
 def test_other_input_sizes_train(tmp_path: Path) -> None:

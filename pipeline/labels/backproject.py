@@ -33,10 +33,12 @@ agent has (depth, intrinsics, estimated poses, damage and bump feedback).
 from __future__ import annotations
 
 import functools
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world
+from l2m.errors import ConfigError, invalid
+from l2m.pipeline.stage import execution, recipe_of
 
 UNKNOWN, NAVIGABLE, NON_NAVIGABLE = 0, 1, 2
 LABEL_NAMES: dict[int, str] = {UNKNOWN: "unknown", NAVIGABLE: "navigable", NON_NAVIGABLE: "non-navigable"}
@@ -47,7 +49,7 @@ PAIRS_PER_BLOCK = 1 << 18  # (pixel, point) distances computed at once
 
 @dataclass(frozen=True)
 class LabelConfig:
-    """How walk outcomes become pixel labels. Recorded in every shard's metadata."""
+    """How walk outcomes become pixel labels. Recorded in every shard's metadata (but ``workers``, ``overwrite``)."""
 
     navigable_radius: float = 0.25  # m, disc around each traversed pose: about the body's footprint
     floor_tolerance: float = 0.05  # m, |z| at most this counts as floor (2% depth noise moves z by ~1 cm)
@@ -61,6 +63,8 @@ class LabelConfig:
     # A floor pixel inside discs of both kinds: True, non-navigable unless a traversed
     # pose is strictly nearer than the covering damage/bump point; False, non-navigable always.
     nearest_decides: bool = True
+    workers: int = execution(1)
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = [
@@ -70,22 +74,24 @@ class LabelConfig:
         ]
         if self.floor_tolerance >= self.body_height:
             problems.append(f"floor_tolerance ({self.floor_tolerance}) must be below body_height ({self.body_height})")
-        if problems:
-            raise ValueError("invalid LabelConfig: " + "; ".join(problems))
+        if self.workers < 1:
+            problems.append(f"workers must be >= 1, got {self.workers}")
+        invalid("LabelConfig", problems)
 
     def damage_radius(self, damage: float) -> float:
         """Radius [m] of the non-navigable disc for one step that cost ``damage`` health."""
         return min(self.max_damage_radius, self.damage_radius_per_hp * float(damage))
 
     def to_dict(self) -> dict[str, float | bool]:
-        return asdict(self)
+        """The fields that shape the labels (the recipe recorded in every shard)."""
+        return recipe_of(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, float | bool]) -> "LabelConfig":
         types = {f.name: f.type for f in fields(cls)}
         unknown = sorted(set(values) - set(types))
         if unknown:
-            raise ValueError(f"unknown LabelConfig fields: {', '.join(unknown)}")
+            raise ConfigError(f"unknown LabelConfig fields: {', '.join(unknown)}")
         return cls(**{k: bool(v) if types[k] == "bool" else float(v) for k, v in values.items()})
 
 

@@ -1,0 +1,231 @@
+"""Command line for the affordance-map pipeline: collect | label | train | evaluate (and view, inspect, demo).
+
+Each command parses its options and calls one library function in ``l2m.pipeline``.
+A stage's options are generated from its config dataclass (:mod:`l2m.options`),
+so a default and its help text live in the dataclass only. Every error a user
+can cause is an ``L2MError`` (or an OSError); :func:`main` catches them once and
+prints one line, ``error: ...``, with exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from l2m.errors import ConfigError, L2MError
+from l2m.options import with_config
+from l2m.pipeline.collect import CollectConfig
+from l2m.pipeline.demo import DemoConfig
+from l2m.pipeline.evaluate import EvalConfig
+from l2m.pipeline.labels.backproject import LabelConfig
+from l2m.pipeline.train_config import TrainConfig
+
+try:  # typer >= 0.20 carries its own copy of click
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+except ImportError:  # pragma: no cover
+    from click.exceptions import ClickException, NoArgsIsHelpError
+
+USAGE_EXIT = 2  # bad input of any kind: an option, a file, a directory
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts hold units in brackets, [m], which rich would read as markup
+    help="Learning to Move with Affordance Maps (Qi et al., ICLR 2020), as an MCAP data pipeline.",
+)
+
+QUIET = typer.Option(False, "--quiet", help="no progress bar")
+
+
+@app.command()
+@with_config(CollectConfig)
+def collect(
+    out: Path = typer.Option(..., "--out", help="output directory: one MCAP log per map and block of walks, plus collect.json"),
+    quiet: bool = QUIET,
+    config: CollectConfig = None,
+) -> None:
+    """Walk the sim's maps and log every walk to MCAP (resumable: finished files are skipped)."""
+    from l2m.pipeline.collect import collect as run_collect
+
+    report = run_collect(config, out, quiet=quiet)
+    typer.echo(
+        f"collected {report['walks']} walks, {report['frames']} frames ({report['damage_events']} damage events, "
+        f"{report['bumps']} bumps) in {len(report['files'])} files under {out} "
+        f"({report['files_skipped']} already there; {report['frames_per_s']:.0f} frames/s)"
+    )
+
+
+@app.command()
+@with_config(LabelConfig)
+def label(
+    logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
+    out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
+    quiet: bool = QUIET,
+    config: LabelConfig = None,
+) -> None:
+    """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
+    from l2m.pipeline.label import LabelError, failure_line
+    from l2m.pipeline.label import label as run_label
+
+    report = run_label(config, logs, out, quiet=quiet)
+    if quiet:  # otherwise the progress display has shown them as they happened
+        for item in report["truncated"]:
+            typer.echo(f"warning: {item['warning']}", err=True)
+    quality = ", ".join(f"{k} {report[k]:.3f}" for k in ("precision_navigable", "precision_non_navigable") if report[k] is not None)
+    typer.echo(
+        f"labelled {report['frames']} frames of {report['walks']} walks into {report['shards']} shards under {out} "
+        f"({report['shards_skipped']} already there; {report['frames_per_s']:.0f} frames/s); "
+        f"navigable {100 * report['fraction_navigable']:.1f}%, non-navigable {100 * report['fraction_non_navigable']:.1f}% of pixels; {quality}"
+    )
+    if report["failed"]:
+        if quiet and len(report["failed"]) > 1:  # one failure is told in full by the last line
+            for item in report["failed"]:
+                typer.echo(f"error: {item['error']}", err=True)
+        raise LabelError(failure_line(report["failed"], report["logs"]))
+
+
+@app.command()
+@with_config(TrainConfig)
+def train(
+    dataset: Path = typer.Option(..., "--dataset", help="dataset directory written by label (manifest.json, data/*.parquet)"),
+    out: Path = typer.Option(..., "--out", help="run directory: last.pt, best.pt and train.json (one line per epoch)"),
+    quiet: bool = QUIET,
+    config: TrainConfig = None,
+) -> None:
+    """Train the navigability model on a dataset's shards (split by map; a checkpoint after every epoch)."""
+    from l2m.pipeline.train import train as run_train
+
+    report = run_train(config, dataset, out, quiet=quiet)
+    best = report["best"]
+    typer.echo(
+        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']}) for {report['epochs']} epochs "
+        f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best epoch {best['epoch']}: "
+        f"val loss {best['val_loss']:.4f}, masked accuracy {best['val_acc']:.3f}, "
+        f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
+        f"{report['checkpoint']}"
+    )
+
+
+@app.command()
+@with_config(EvalConfig)
+def evaluate(
+    model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
+    out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
+    quiet: bool = QUIET,
+    config: EvalConfig = None,
+) -> None:
+    """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
+    from l2m.pipeline.evaluate import evaluate as run_evaluate
+
+    report = run_evaluate(config, model, out, quiet=quiet)
+    typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
+    seg = report["segmentation"].get("all")
+    for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
+        value = report[key]
+        typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
+    if seg:
+        typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command()
+def inspect(path: Path = typer.Argument(..., help="an MCAP walk log, or a dataset directory written by label")) -> None:
+    """Print a log's topics, schemas, message counts, duration, walks and events; or verify and summarise a dataset."""
+    from l2m.datasets.errors import LogError
+    from l2m.pipeline.views.inspect_log import inspect_log
+
+    if path.is_dir():
+        from l2m.pipeline.views.inspect_dataset import inspect_dataset
+
+        typer.echo("\n".join(inspect_dataset(path).lines()))
+        return
+    summary = inspect_log(path)
+    if not summary.complete:
+        raise LogError(f"{path}: truncated MCAP ({summary.cut}); readable: {summary.readable()}")
+    typer.echo("\n".join(summary.lines()))
+
+
+@app.command()
+def view(
+    out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
+    map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
+    dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
+    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
+    frames: int = typer.Option(8, help="frames to picture from a dataset"),
+) -> None:
+    """Write pictures of maps, labelled frames or a model's predictions.
+
+    --map: a top-down map and a first-person walk (RGB | depth | ground truth).
+    --dataset: labelled frames, navigable green, non-navigable red (the paper's Fig. 3).
+    --model with --dataset: predictions beside the labels and the ground truth.
+    """
+    from l2m.sim.maps import parse_map_spec
+
+    if map_spec is None and dataset is None:
+        raise ConfigError("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
+    if model is not None and dataset is None:
+        raise ConfigError("--model needs --dataset: the frames to predict on")
+    if frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {frames}")
+    seeds = parse_map_spec(map_spec) if map_spec is not None else []
+    written = []
+    for seed in seeds:
+        from l2m.pipeline.views.world_map import view_map
+
+        written += view_map(seed, out)
+    if model is not None:
+        from l2m.pipeline.views.predictions import render_predictions
+
+        written += render_predictions(model, dataset, out, n=frames)
+    elif dataset is not None:
+        from l2m.pipeline.views.label_frames import render_label_frames
+
+        written += render_label_frames(dataset, out, n=frames)
+    for path in written:
+        typer.echo(f"wrote {path}")
+
+
+@app.command()
+@with_config(DemoConfig, only=("workers",))
+def demo(
+    out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
+    config: DemoConfig = None,
+) -> None:
+    """Run the whole pipeline on small defaults (collect, label, train, evaluate; resumable) and print the headline."""
+    from l2m.pipeline.demo import demo as run_demo
+    from l2m.pipeline.demo import headline_table
+
+    result = run_demo(config, out, quiet=quiet, say=typer.echo)
+    typer.echo(f"\nreport: {result['report_md']}\n")
+    typer.echo(headline_table(result["report_md"]))
+
+
+def one_line(exc: BaseException) -> str:
+    """An error's message as one line (an OSError names its file)."""
+    if isinstance(exc, ClickException):
+        text = exc.format_message()
+    elif isinstance(exc, OSError) and exc.filename is not None:
+        text = f"{exc.filename}: {exc.strerror or exc}"
+    else:
+        text = str(exc) or type(exc).__name__
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the command line: every bad input ends in one ``error:`` line on stderr and exit code 2."""
+    try:
+        code = app(args=argv, standalone_mode=False)
+    except NoArgsIsHelpError as exc:
+        exc.show()
+        code = 0
+    except (ClickException, L2MError, OSError) as exc:  # ClickException: an option typer could not parse
+        typer.echo(f"error: {one_line(exc)}", err=True)
+        code = USAGE_EXIT
+    sys.exit(code or 0)
+
+
+if __name__ == "__main__":
+    main()
