@@ -45,7 +45,8 @@ QUIET = typer.Option(False, "--quiet", help="no progress bar")
 def collect(
     out: Path = typer.Option(..., "--out", help="output directory: one MCAP log per map and block of walks, plus collect.json"),
     quiet: bool = QUIET,
-    config: CollectConfig = None,
+    *,
+    config: CollectConfig,
 ) -> None:
     """Walk the sim's maps and log every walk to MCAP (resumable: finished files are skipped)."""
     from l2m.pipeline.collect import collect as run_collect
@@ -64,7 +65,8 @@ def label(
     logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
     out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
     quiet: bool = QUIET,
-    config: LabelConfig = None,
+    *,
+    config: LabelConfig,
 ) -> None:
     """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
     from l2m.pipeline.label import LabelError, failure_line
@@ -93,7 +95,8 @@ def train(
     dataset: Path = typer.Option(..., "--dataset", help="dataset directory written by label (manifest.json, data/*.parquet)"),
     out: Path = typer.Option(..., "--out", help="run directory: last.pt, best.pt and train.json (one line per epoch)"),
     quiet: bool = QUIET,
-    config: TrainConfig = None,
+    *,
+    config: TrainConfig,
 ) -> None:
     """Train the navigability model on a dataset's shards (split by map; a checkpoint after every epoch)."""
     from l2m.pipeline.train import train as run_train
@@ -115,7 +118,8 @@ def evaluate(
     model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
     quiet: bool = QUIET,
-    config: EvalConfig = None,
+    *,
+    config: EvalConfig,
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.pipeline.evaluate import evaluate as run_evaluate
@@ -171,10 +175,11 @@ def view(
         raise ConfigError(f"--frames must be >= 1, got {frames}")
     seeds = parse_map_spec(map_spec) if map_spec is not None else []
     written = []
-    for seed in seeds:
+    if seeds:
         from l2m.pipeline.views.world_map import view_map
 
-        written += view_map(seed, out)
+        for seed in seeds:
+            written += view_map(seed, out)
     if model is not None:
         from l2m.pipeline.views.predictions import render_predictions
 
@@ -192,7 +197,8 @@ def view(
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
-    config: DemoConfig = None,
+    *,
+    config: DemoConfig,
 ) -> None:
     """Run the whole pipeline on small defaults (collect, label, train, evaluate; resumable) and print the headline."""
     from l2m.pipeline.demo import demo as run_demo

@@ -43,7 +43,6 @@ class ConfigOption:
     is_tuple: bool
     default: Any  # the dataclass default, as the field holds it
     help: str
-    execution: bool
 
     @property
     def param(self) -> str:
@@ -128,11 +127,10 @@ def config_options(cls: type, prefix: tuple[str, ...] = (), only: tuple[str, ...
         kind = typing.get_args(hint)[0] if is_tuple else hint
         if kind not in SCALARS:
             raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for {hint}")
-        execution = is_execution(f)
-        help_text = EXECUTION_HELP.get(f.name, "") if execution else comments.get(f.name, "")
+        help_text = EXECUTION_HELP.get(f.name, "") if is_execution(f) else comments.get(f.name, "")
         if not help_text:
             raise TypeError(f"{cls.__name__}.{f.name}: no help text (a comment on the field's line)")
-        options.append(ConfigOption(prefix + (f.name,), kind, is_tuple, default, help_text, execution))
+        options.append(ConfigOption(prefix + (f.name,), kind, is_tuple, default, help_text))
     return options
 
 
@@ -162,7 +160,8 @@ def _typer_option(option: ConfigOption) -> Any:
 
 
 def with_config(cls: type, only: tuple[str, ...] | None = None) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Decorate a typer command with a parameter ``config: cls``: it gets one option per field of ``cls`` (or of ``only``)."""
+    """Decorate a typer command with a keyword-only parameter ``config: cls``: in its place the command
+    gets one option per field of ``cls`` (or of the top-level fields ``only``), and ``config`` is built from them."""
     options = config_options(cls, only=only)
 
     def decorate(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -116,7 +116,7 @@ def mismatch_message(path: str | Path, stored: Any, current: Any) -> str | None:
     if found is None:
         return None
     name, was, now = found
-    if stored is None or stored is _MISSING:
+    if stored is None:
         return f"{path}: recorded without a recipe (an older version wrote it); use --overwrite or another --out"
     return f"{path}: recorded with {name} {_show(was)}, this run has {_show(now)}; use --overwrite or another --out"
 

@@ -1,7 +1,8 @@
 """The ``train`` stage: Parquet shards -> navigability checkpoint, resumable bit for bit.
 
-Reads top to bottom: config -> data (split by map) -> model -> optimizer and
-schedule -> loop -> validation -> checkpoint. After every epoch:
+Reads top to bottom (the config is in ``train_config.py``, which needs no torch):
+data (split by map) -> model -> optimizer and schedule -> loop -> validation ->
+checkpoint. After every epoch:
 
 - ``OUT/last.pt``: model, optimizer, scheduler, epoch, RNG states, data order,
   config, architecture, input size, normalisation statistics, epoch history;
@@ -10,6 +11,10 @@ schedule -> loop -> validation -> checkpoint. After every epoch:
   history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
   Its timings (``samples_per_s``, ``seconds``) are kept out of the checkpoints,
   whose bytes then depend on nothing but the inputs.
+
+The checkpoints hold the run's recipe (:func:`run_recipe`: the config without
+its execution fields, and the dataset manifest's sha256); ``resume`` refuses a
+run whose recipe differs, naming the first differing field.
 
 Determinism: the weights come from ``torch.manual_seed(seed)``; the order of
 frames from ``ShardDataset(seed)`` shuffled per epoch; the flips from one
