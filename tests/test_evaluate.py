@@ -137,7 +137,7 @@ def test_bad_settings_are_refused_in_one_line(tmp_path):
 
 
 def test_a_rerun_with_another_model_or_episode_length_is_refused_or_recomputed_with_overwrite(tmp_path, tiny_checkpoint):
-    one = replace(TINY, tasks=("navigation",), navigation_agents=("nav", "nav+affordance"))
+    one = replace(TINY, tasks=("navigation",), navigation_agents=("nav", "nav+affordance"), navigation_steps=10, replays=False)
     evaluate(one, tiny_checkpoint, tmp_path, quiet=True)
     result = tmp_path / "episodes" / "navigation" / "nav+affordance" / "m1000-r00.json"
     baseline = tmp_path / "episodes" / "navigation" / "nav" / "m1000-r00.json"
@@ -152,7 +152,7 @@ def test_a_rerun_with_another_model_or_episode_length_is_refused_or_recomputed_w
     assert str(info.value) == (
         f"{result}: recorded with model_sha256 {old_sha[:12]}…, this run has {new_sha[:12]}…; use --overwrite or another --out"
     )
-    with pytest.raises(RecipeMismatch, match=r"nav/m1000-r00.json: recorded with config.navigation_steps 25, this run has 30; use --overwrite"):
+    with pytest.raises(RecipeMismatch, match=r"nav/m1000-r00.json: recorded with config.navigation_steps 10, this run has 30; use --overwrite"):
         evaluate(replace(one, navigation_steps=30), tiny_checkpoint, tmp_path, quiet=True)
     assert {p: p.read_bytes() for p in first} == first  # refused before anything ran
     assert json.loads((tmp_path / "report.json").read_text())["recipe"]["model_sha256"] == old_sha
@@ -161,7 +161,7 @@ def test_a_rerun_with_another_model_or_episode_length_is_refused_or_recomputed_w
     report = evaluate(replace(one, overwrite=True), other, tmp_path, quiet=True)
     assert json.loads(result.read_text())["recipe"]["model_sha256"] == new_sha and baseline.read_bytes() == first[baseline]
     assert report["recipe"]["model_sha256"] == new_sha
-    assert json.loads((tmp_path / "report.json").read_text())["recipe"]["config"]["navigation_steps"] == 25
+    assert json.loads((tmp_path / "report.json").read_text())["recipe"]["config"]["navigation_steps"] == 10
     # A subset of the units (fewer agents) reuses them: which units run is not part of a unit's recipe.
     kept = result.stat().st_mtime_ns
     evaluate(replace(one, navigation_agents=("nav+affordance",)), other, tmp_path, quiet=True)
