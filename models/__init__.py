@@ -16,7 +16,6 @@ _MODULE_OF = {
     "model_from_checkpoint": "inference",
     "predict": "inference",
     "read_checkpoint": "inference",
-    "rgbd_from_observation": "inference",
     "masked_bce": "loss",
     "masked_bce_terms": "loss",
     "SegmentationCounts": "metrics",
