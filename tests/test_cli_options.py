@@ -98,3 +98,17 @@ def test_tuple_options_parse_from_comma_separated_text():
     options = {o.param: o for o in config_options(EvalConfig)}
     assert options["damage_budgets"].parse("0, 20,inf") == (0.0, 20.0, math.inf)
     assert options["tasks"].parse("navigation") == ("navigation",)
+
+
+def test_the_installed_command_and_cli_py_run_the_same_main():
+    import importlib
+    import tomllib
+    from pathlib import Path
+
+    import l2m.cli
+
+    root = Path(__file__).resolve().parents[1]
+    target = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]["l2m"]
+    module, name = target.split(":")
+    assert getattr(importlib.import_module(module), name) is l2m.cli.main
+    assert "from l2m.cli import main" in (root / "cli.py").read_text()
