@@ -85,3 +85,22 @@ def test_bad_input_gives_one_error_line_exit_2_and_writes_nothing(argv, bad, tmp
     assert not out.exists(), f"{argv[0]} wrote {sorted(out.rglob('*'))}"
     assert sorted(p for p in bad.rglob("*") if p.is_file()) == sorted(before)
     assert all(p.read_bytes() == b for p, b in before.items())
+
+
+def test_a_rerun_with_another_recipe_is_one_error_line_and_overwrite_recomputes(tmp_path, capsys):
+    args = ["collect", "--maps", "0", "--walks-per-map", "1", "--walks-per-file", "1", "--resolution", "32x24", "--quiet", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 0
+    log = tmp_path / "m0000-w0000-0000.mcap"
+    first = log.read_bytes()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--walk-max-steps", "5"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert err == f"error: {log}: recorded with walk.max_steps 80, this run has 5; use --overwrite or another --out\n"
+    assert log.read_bytes() == first
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--walk-max-steps", "5", "--overwrite"])
+    assert exit_info.value.code == 0 and log.read_bytes() != first
