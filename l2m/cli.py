@@ -193,7 +193,7 @@ def view(
 
 
 @app.command()
-@with_config(DemoConfig, only=("workers",))
+@with_config(DemoConfig, only=("workers", "overwrite"))
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),

@@ -42,6 +42,7 @@ class DemoConfig:
         default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
     )
     workers: int = execution(2)  # processes for collect, label and evaluate
+    overwrite: bool = execution(False)  # every stage recomputes what an earlier demo recorded with another recipe
 
     def __post_init__(self) -> None:
         invalid("DemoConfig", [f"workers must be >= 1, got {self.workers}"] if self.workers < 1 else [])
@@ -59,24 +60,24 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    collected = collect(replace(config.collect, workers=config.workers), logs, quiet=quiet)
+    collected = collect(replace(config.collect, workers=config.workers, overwrite=config.overwrite), logs, quiet=quiet)
     seconds["collect"] = time.perf_counter() - t0
     say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
 
     t0 = time.perf_counter()
-    labelled = label(replace(config.label, workers=config.workers), logs, dataset, quiet=quiet)
+    labelled = label(replace(config.label, workers=config.workers, overwrite=config.overwrite), logs, dataset, quiet=quiet)
     seconds["label"] = time.perf_counter() - t0
     if labelled.get("failed"):
         raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
     say(f"label: {labelled['frames']} frames into {dataset} ({seconds['label']:.0f} s)")
 
     t0 = time.perf_counter()
-    trained = train(replace(config.train, resume=True), dataset, model, quiet=quiet)
+    trained = train(replace(config.train, resume=True, overwrite=config.overwrite), dataset, model, quiet=quiet)
     seconds["train"] = time.perf_counter() - t0
     say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
 
     t0 = time.perf_counter()
-    report = evaluate(replace(config.evaluate, workers=config.workers), model / "best.pt", evaluation, quiet=quiet)
+    report = evaluate(replace(config.evaluate, workers=config.workers, overwrite=config.overwrite), model / "best.pt", evaluation, quiet=quiet)
     seconds["evaluate"] = time.perf_counter() - t0
     say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
     return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}

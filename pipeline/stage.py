@@ -37,7 +37,7 @@ EXECUTION_HELP = {
     "workers": "processes running the work (1 = this process)",
     "threads": "torch compute threads per process (0 = torch's default, one per core)",
     "overwrite": "recompute outputs recorded with another recipe instead of refusing",
-    "resume": "continue OUT/last.pt after a kill; its recipe must match this run's",
+    "resume": "continue OUT/last.pt after a kill; its recipe must match this run's (or --overwrite starts again)",
 }
 
 

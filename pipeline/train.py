@@ -56,7 +56,7 @@ from l2m.models import (
 from torch.utils.data import DataLoader
 
 from .progress import stage_progress
-from .stage import is_done, recipe_of
+from .stage import RecipeMismatch, is_done, recipe_of
 from .train_config import TrainConfig
 
 LAST, BEST, LOG = "last.pt", "best.pt", "train.json"
@@ -256,14 +256,18 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     val_set = ShardDataset(dataset_dir, maps=val_maps, shuffle=False, seed=config.seed)
 
     ckpt = None
-    if last_path.exists() and not config.overwrite:
-        if not config.resume:
-            raise TrainError(f"{last_path} exists: pass --resume to continue that run, --overwrite to start again, or choose another --out")
+    if last_path.exists():
+        if not (config.resume or config.overwrite):
+            raise TrainError(f"{last_path} exists: pass --resume to continue that run, or choose another --out")
         try:
             ckpt = read_checkpoint(last_path)
-        except ModelError as exc:
-            raise TrainError(str(exc)) from None
-        check_resumable(ckpt, last_path, config, input_size, maps, dataset_sha256)
+            check_resumable(ckpt, last_path, config, input_size, maps, dataset_sha256)
+        except (ModelError, TrainError, RecipeMismatch) as exc:
+            if not config.overwrite:
+                if isinstance(exc, ModelError):
+                    raise TrainError(str(exc)) from None
+                raise
+            ckpt = None  # overwrite: a run of another recipe, or an unreadable checkpoint, starts again
     dtype = resolve_dtype(config.dtype)
 
     # Model: weights from the seed, or from the checkpoint.

@@ -55,6 +55,4 @@ class TrainConfig:
             problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
         if self.dtype not in DTYPES:
             problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
-        if self.resume and self.overwrite:
-            problems.append("resume and overwrite exclude each other")
         invalid("TrainConfig", problems)

@@ -162,6 +162,13 @@ def test_a_checkpoint_of_another_architecture_or_size_is_refused(dataset: Path, 
     relabelled = write_dataset(tmp_path / "relabelled", frames_per_map=9)  # the same maps and size, other shards
     with pytest.raises(RecipeMismatch, match=r"last.pt: recorded with dataset_sha256 [0-9a-f]{12}…, this run has [0-9a-f]{12}…; use --overwrite"):
         train(TrainConfig(**{**TINY, "epochs": 1}, resume=True), relabelled, out, quiet=True)
+    # --overwrite starts a run of another recipe again; with the same recipe it continues.
+    again = train(TrainConfig(**{**TINY, "epochs": 1, "lr": 1e-3}, overwrite=True), dataset, out, quiet=True)
+    assert again["epochs"] == 1 and read_checkpoint(out / "last.pt")["config"]["lr"] == 1e-3
+    train(TrainConfig(**{**TINY, "epochs": 1}, overwrite=True), dataset, out, quiet=True)  # back to lr 0.003: trained again
+    before = (out / "last.pt").read_bytes()
+    train(TrainConfig(**{**TINY, "epochs": 1}, overwrite=True), dataset, out, quiet=True)  # the same recipe: done already
+    assert (out / "last.pt").read_bytes() == before and read_checkpoint(out / "last.pt")["config"]["lr"] == 3e-3
     # Execution fields are not part of the recipe: another thread count resumes.
     assert train(TrainConfig(**{**TINY, "epochs": 1}, threads=1, resume=True), dataset, out, quiet=True)["epochs"] == 1
 
