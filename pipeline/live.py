@@ -36,6 +36,7 @@ from typing import Any
 
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from l2m.datasets import topics as T
+from l2m.errors import L2MError
 
 log = logging.getLogger("l2m.live")
 
@@ -52,7 +53,7 @@ MAX_PAYLOAD = 4096  # bytes; a command is a few dozen
 WARNINGS_PER_REASON = 10  # warnings printed per rejection reason (all are counted)
 
 
-class LiveError(RuntimeError):
+class LiveError(L2MError):
     """The live view cannot start (bad address, SDK missing, port taken): one line."""
 
 

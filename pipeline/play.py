@@ -1,6 +1,6 @@
 """play: a person drives the agent (the paper's human baseline, §4.1), scored by evaluate's scorer.
 
-    result = play(PlayConfig(map_seed=1000, task="exploration"), "runs/human", live="127.0.0.1:8765")
+    result = play(PlayConfig(map=1000, task="exploration"), "runs/human", live="127.0.0.1:8765")
 
 The person sees what an agent sees: the camera, the depth, and a map built from
 those observations at the *estimated* pose (the :class:`HumanAgent`'s, the same
@@ -27,19 +27,22 @@ import json
 import os
 import sys
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from l2m.datasets.files import atomic_path, write_json_atomic
+from l2m.errors import ConfigError, L2MError, invalid
+from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
 
-from .evaluate import EpisodeRecorder, EpisodeScore, EvalConfig, Unit, episode_seed, open_replay, relative_goal
+from .evaluate import RESULT_VERSION, EpisodeRecorder, EpisodeScore, EvalConfig, Unit, episode_seed, open_replay, relative_goal
 from .live import COMMANDS, END, TURN_AND_MOVE, CommandQueue, LiveServer
 from .nav.agents import MappingAgent
+from .stage import execution, recipe_of
 
 REPUBLISH_S = 0.25  # while waiting for a command, the current frame and maps go out again this often [s]
 # what makes a human episode comparable with the agents' of an evaluation, per task
@@ -50,30 +53,41 @@ PROTOCOL_KEYS = {
 _ENV_ACTIONS = {"forward": (FORWARD,), "left": (LEFT,), "right": (RIGHT,), "forward+left": (LEFT, FORWARD), "forward+right": (RIGHT, FORWARD)}
 
 
-class PlayError(ValueError):
-    """A bad play setting or input (one line, naming the problem)."""
+class PlayError(L2MError):
+    """A bad play input (one line, naming the problem)."""
 
 
 @dataclass(frozen=True)
 class PlayConfig:
-    """One human episode: the map, the task, the controls; the protocol is evaluate's (same budget, seed, camera)."""
+    """One human episode: the map, the task, the controls; the rest of the protocol is evaluate's defaults."""
 
-    map_seed: int = 1000
+    map: int = 1000  # the map seed to play (the test maps are 1000 on)
     task: str = "exploration"  # exploration or navigation
-    run: int = 0  # episode index: the seed is the agents' run of the same index
-    turn_and_move: bool = False  # also accept forward+left / forward+right (the agent is then human+turn-and-move)
-    protocol: EvalConfig = field(default_factory=lambda: EvalConfig(replay_every=1))
+    run: int = 0  # episode index: the same seed as the agents' run of this index
+    turn_and_move: bool = False  # also accept forward+left / forward+right (scored as the agent human+turn-and-move)
+    steps: int = 0  # command budget (0 = evaluate's exploration_steps or navigation_steps)
+    resolution: str = "96x72"  # camera image size (the evaluation's, to be comparable)
+    monsters: bool = True  # dynamic hazards on
+    seed: int = 0  # base of the episode's seed (the evaluation's, to be comparable)
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = []
         if self.task not in ("exploration", "navigation"):
             problems.append(f"task must be exploration or navigation, got {self.task!r}")
-        if self.map_seed < 0 or self.run < 0:
-            problems.append("map seed and run must be >= 0")
-        if self.protocol.replay_every != 1:
-            problems.append("a human run is logged whole: protocol.replay_every must be 1")
-        if problems:
-            raise PlayError("invalid PlayConfig: " + "; ".join(problems))
+        if self.map < 0 or self.run < 0 or self.steps < 0:
+            problems.append("map, run and steps must be >= 0")
+        try:
+            PinholeCamera.from_resolution(self.resolution)
+        except ConfigError as exc:
+            problems.append(str(exc))
+        invalid("PlayConfig", problems)
+
+    @property
+    def protocol(self) -> EvalConfig:
+        """The evaluation protocol this episode is played under (a human run is logged whole: replay_every 1)."""
+        budget = {} if not self.steps else {"navigation_steps" if self.task == "navigation" else "exploration_steps": self.steps}
+        return EvalConfig(maps=str(self.map), tasks=(self.task,), resolution=self.resolution, monsters=self.monsters, seed=self.seed, replay_every=1, **budget)
 
     @property
     def agent(self) -> str:
@@ -82,7 +96,8 @@ class PlayConfig:
     @property
     def budget(self) -> int:
         """Commands the person may give [steps]."""
-        return self.protocol.navigation_steps if self.task == "navigation" else self.protocol.exploration_steps
+        protocol = self.protocol
+        return protocol.navigation_steps if self.task == "navigation" else protocol.exploration_steps
 
 
 class HumanAgent(MappingAgent):
@@ -185,11 +200,10 @@ def play(
     commands: the queue a running ``live`` server feeds (default: a new one)
     actions_file: drive from this file instead of a person (the episode ends when it runs out)
     """
-    protocol = config.protocol
-    unit = Unit(config.task, config.map_seed, agent=config.agent, run=config.run, out_dir=str(out_dir), config=protocol)
+    unit = Unit(config.task, config.map, agent=config.agent, run=config.run, out_dir=str(out_dir), config=config.protocol)
     result_path = unit.result_path()
-    if result_path.exists():
-        raise PlayError(f"{result_path} exists: play another --run or into another --out")
+    if result_path.exists() and not config.overwrite:  # a person's run is not recomputed from its recipe
+        raise PlayError(f"{result_path} exists: play another --run, into another --out, or --overwrite it")
     scripted = None if actions_file is None else read_actions(actions_file, config.turn_and_move)
     commands = commands or CommandQueue(config.turn_and_move)
     with contextlib.ExitStack() as stack:
@@ -211,9 +225,9 @@ def play(
 
 def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: LiveServer | None) -> tuple[dict[str, Any], list[str]]:
     protocol = config.protocol
-    world = generate_map(config.map_seed)
+    world = generate_map(config.map)
     env = Env(world, protocol.env)
-    seed = episode_seed(protocol, config.map_seed, config.run)
+    seed = episode_seed(protocol, config.map, config.run)
     navigation = config.task == "navigation"
     agent = HumanAgent(protocol.agent, None, seed)
     agent.name = config.agent
@@ -258,7 +272,7 @@ def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: Liv
         else:
             score.observe(obs, info, sample=False)
             recorder.finish(env_steps, obs, feedback, info, agent, kind)
-    result = score.result(agent=config.agent, map_seed=config.map_seed, run=config.run, seed=seed, steps=len(played), agent_map_area=agent.map.explored_area())
+    result = score.result(agent=config.agent, map_seed=config.map, run=config.run, seed=seed, steps=len(played), agent_map_area=agent.map.explored_area())
     result |= {
         "human": {
             "turn_and_move": config.turn_and_move,
@@ -269,6 +283,7 @@ def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: Liv
             "rejected": dict(commands.rejected),
         },
         "protocol": {k: protocol.to_json()[k] for k in PROTOCOL_KEYS[config.task]},
+        "recipe": {"stage": "play", "result_version": RESULT_VERSION, "config": recipe_of(config)},
     }
     return result, played
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from l2m.sim.types import ACTIONS
 from mcap.reader import make_reader
 
 MAP = 1000
-PROTOCOL = EvalConfig(maps=str(MAP), exploration_steps=6, navigation_steps=6, coverage_every=2, replay_every=1, costmap_every=2)
+STEPS = 6  # the command budget of the test episodes
 
 
 def twist(v: float = 0.0, w: float = 0.0) -> bytes:
@@ -68,7 +69,7 @@ def test_missing_sdk_is_one_line_naming_the_install(monkeypatch):
 
 def test_a_client_watches_and_drives_a_human_episode(tmp_path):
     commands = CommandQueue(turn_and_move=False)
-    config = PlayConfig(map_seed=MAP, task="exploration", protocol=PROTOCOL)
+    config = PlayConfig(map=MAP, task="exploration", steps=STEPS)
     result: dict = {}
     with LiveServer("127.0.0.1:0", commands=commands, ground_truth=False) as server:
         episode = threading.Thread(target=lambda: result.update(play(config, tmp_path, live=server, commands=commands, say=lambda s: None)))
@@ -135,7 +136,7 @@ def _script(path, lines):
 
 def test_a_scripted_human_gives_the_same_replay_bytes_twice(tmp_path):
     actions = _script(tmp_path / "run.actions", ["forward", "# a comment", "left", "", "forward+right", "forward", "right"])
-    config = PlayConfig(map_seed=MAP, task="navigation", turn_and_move=True, protocol=PROTOCOL)
+    config = PlayConfig(map=MAP, task="navigation", turn_and_move=True, steps=STEPS)
     first = play(config, tmp_path / "a", actions_file=actions, say=lambda s: None)
     second = play(config, tmp_path / "b", actions_file=actions, say=lambda s: None)
     replay = ("replays", "navigation", "human+turn-and-move", "m1000-r00.mcap")
@@ -158,26 +159,28 @@ def test_bad_action_files_and_existing_results_are_one_line_errors(tmp_path):
         read_actions(_script(tmp_path / "bad.txt", ["forward", "back"]), False)
     with pytest.raises(PlayError, match="needs --turn-and-move"):
         read_actions(_script(tmp_path / "combo.txt", ["forward+left"]), False)
-    config = PlayConfig(map_seed=MAP, protocol=PROTOCOL)
+    config = PlayConfig(map=MAP, steps=STEPS)
     play(config, tmp_path / "out", actions_file=_script(tmp_path / "ok.txt", ["forward"]), say=lambda s: None)
     with pytest.raises(PlayError, match="exists"):
         play(config, tmp_path / "out", actions_file=tmp_path / "ok.txt", say=lambda s: None)
+    again = play(replace(config, overwrite=True), tmp_path / "out", actions_file=_script(tmp_path / "two.txt", ["left", "left"]), say=lambda s: None)
+    assert again["human"]["commands"] == 2
 
 
 def test_evaluate_reports_the_human_row_beside_the_agents(tmp_path):
-    config = PlayConfig(map_seed=MAP, task="exploration", protocol=PROTOCOL)
+    config = PlayConfig(map=MAP, task="exploration", steps=STEPS)
     human = play(config, tmp_path / "human", actions_file=_script(tmp_path / "a.txt", ["forward"] * 4 + ["left"] * 2), say=lambda s: None)
-    eval_config = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random", "frontier"), exploration_steps=6, coverage_every=2, costmap_every=2)
+    eval_config = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random", "frontier"), exploration_steps=STEPS)
     report = evaluate(eval_config, None, tmp_path / "eval", quiet=True, human=tmp_path / "human")
     rows = report["exploration"]["all"]
     assert list(rows) == ["random", "frontier", "human"]
     assert rows["human"]["area_mean"] == human["explored_area"] and rows["human"]["runs"] == 1
     assert "| all | human | 1 |" in (tmp_path / "eval" / "report.md").read_text()
-    other = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random",), exploration_steps=7, coverage_every=2)
+    other = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random",), exploration_steps=7)
     with pytest.raises(EvaluateError, match="another protocol.*exploration_steps 6 != 7"):
         evaluate(other, None, tmp_path / "eval2", quiet=True, human=tmp_path / "human")
     with pytest.raises(EvaluateError, match="workers 1"):
-        evaluate(eval_config, None, tmp_path / "eval3", quiet=True, live="127.0.0.1:0", workers=2)
+        evaluate(replace(eval_config, workers=2), None, tmp_path / "eval3", quiet=True, live="127.0.0.1:0")
 
 
 def test_the_play_layout_drives_the_teleop_topic_and_shows_no_ground_truth():
