@@ -176,6 +176,10 @@ def test_evaluate_reports_the_human_row_beside_the_agents(tmp_path):
     assert list(rows) == ["random", "frontier", "human"]
     assert rows["human"]["area_mean"] == human["explored_area"] and rows["human"]["runs"] == 1
     assert "| all | human | 1 |" in (tmp_path / "eval" / "report.md").read_text()
+    play(replace(config, task="navigation"), tmp_path / "human", actions_file=tmp_path / "a.txt", say=lambda s: None)
+    nav_config = EvalConfig(maps=str(MAP), tasks=("navigation",), navigation_agents=("nav",), navigation_steps=STEPS)
+    nav = evaluate(nav_config, None, tmp_path / "eval-nav", quiet=True, human=tmp_path / "human")["navigation"]["all"]
+    assert list(nav) == ["nav", "human"] and nav["human"]["trials"] == 1
     other = EvalConfig(maps=str(MAP), tasks=("exploration",), runs=1, exploration_agents=("random",), exploration_steps=7)
     with pytest.raises(EvaluateError, match="another protocol.*exploration_steps 6 != 7"):
         evaluate(other, None, tmp_path / "eval2", quiet=True, human=tmp_path / "human")
