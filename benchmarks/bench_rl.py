@@ -24,8 +24,9 @@ import tempfile
 import time
 
 import numpy as np
-from l2m.pipeline.rl.envs import L2MEnv, RLEnvConfig
-from l2m.pipeline.train_rl import RLTrainConfig, train_rl
+from l2m.pipeline.rl.config import RLEnvConfig, RLTrainConfig
+from l2m.pipeline.rl.envs import L2MEnv
+from l2m.pipeline.train_rl import train_rl
 
 
 def bench_env(steps: int) -> dict:

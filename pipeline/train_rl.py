@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import re
 import time
-from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -31,48 +30,12 @@ from typing import Any
 from l2m.datasets.files import atomic_path, write_json_atomic
 
 from .rl import RLError, require_rl
-from .rl.envs import RLEnvConfig
+from .rl.config import RLEnvConfig, RLTrainConfig
+from .stage import RecipeMismatch, mismatch_message, recipe_of
 
 CONFIG, REPORT, FINAL, CHECKPOINTS = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints"
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
-
-
-@dataclass(frozen=True)
-class RLTrainConfig:
-    """Options of train-rl. PPO's defaults follow SB3's Atari settings, scaled to 2 cores."""
-
-    env: RLEnvConfig = field(default_factory=RLEnvConfig)
-    steps: int = 200_000  # env steps (samples) in all; the paper used 2M
-    n_envs: int = 2  # environment processes
-    n_steps: int = 256  # rollout length per environment between updates [steps]
-    batch_size: int = 128  # samples per minibatch
-    n_epochs: int = 4  # passes over each rollout
-    learning_rate: float = 2.5e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.1
-    ent_coef: float = 0.01
-    vf_coef: float = 0.5
-    checkpoint_every: int = 10_000  # env steps between checkpoints
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        problems = []
-        for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.batch_size > self.n_steps * self.n_envs:
-            problems.append(f"batch_size {self.batch_size} exceeds a rollout of n_steps x n_envs = {self.n_steps * self.n_envs}")
-        if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
-            problems.append("gamma and gae_lambda must be in (0, 1]")
-        if self.learning_rate <= 0 or self.clip_range <= 0:
-            problems.append("learning_rate and clip_range must be > 0")
-        if problems:
-            raise RLError("invalid RLTrainConfig: " + "; ".join(problems))
-
-    def to_json(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "env"} | {"env": self.env.to_json()}
 
 
 def _make_env(config: RLEnvConfig):
@@ -100,10 +63,9 @@ def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
     if not path.exists():
         raise RLError(f"{path}: no run to resume (start without --resume)")
     recorded = json.loads(path.read_text())
-    wanted = config.to_json()
-    differ = sorted(k for k in set(recorded) | set(wanted) if k != "steps" and recorded.get(k) != wanted.get(k))
-    if differ:
-        raise RLError(f"{path}: --resume with a different recipe ({', '.join(differ)}); use the recorded options or a new --out")
+    message = mismatch_message(path, recorded | {"steps": None}, recipe_of(config) | {"steps": None})
+    if message is not None:
+        raise RecipeMismatch(message.replace("use --overwrite or another --out", "resume with the recorded options or use another --out"))
 
 
 def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, quiet: bool = False) -> dict[str, Any]:
@@ -119,9 +81,9 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
 
     out = Path(out)
     _check_recipe(config, out, resume)
-    write_json_atomic(out / CONFIG, config.to_json())
+    write_json_atomic(out / CONFIG, recipe_of(config))
     torch.set_num_threads(1)
-    env_fns = [partial(_make_env, config.env) for _ in range(config.n_envs)]
+    env_fns = [partial(_make_env, config.env_config) for _ in range(config.n_envs)]
     venv = VecMonitor(SubprocVecEnv(env_fns) if config.n_envs > 1 else DummyVecEnv(env_fns))
 
     class AtomicCheckpoint(CheckpointCallback):
@@ -159,7 +121,7 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
                 policy_kwargs={"features_extractor_class": L2MFeatures}, tensorboard_log=str(out / "tb"),
                 seed=config.seed, device="cpu", verbose=0,
             )
-        model.l2m_env = config.env.to_json()  # saved with the model: the agent rebuilds the same inputs
+        model.l2m_env = config.to_json()  # saved with the model: the agent rebuilds the same inputs
         checkpoint = AtomicCheckpoint(max(config.checkpoint_every // config.n_envs, 1), str(out / CHECKPOINTS), name_prefix="ppo")
         remaining = max(config.steps - model.num_timesteps, 0)
         t0 = time.perf_counter()
@@ -175,7 +137,7 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
         venv.close()
     done = model.num_timesteps - start_steps
     report = {
-        "task": config.env.task,
+        "task": config.task,
         "samples": int(model.num_timesteps),
         "samples_this_run": int(done),
         "resumed_from": start_steps if found else None,
@@ -185,7 +147,7 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
         "mean_episode_return": round(sum(returns) / len(returns), 4) if returns else None,
         "mean_episode_length": round(sum(lengths) / len(lengths), 1) if lengths else None,
         "model": str(out / FINAL),
-        "config": config.to_json(),
+        "config": recipe_of(config),
     }
     if report["env_steps_per_s"]:
         report["hours_per_2M_samples"] = round(2_000_000 / report["env_steps_per_s"] / 3600, 1)

@@ -19,12 +19,14 @@ import l2m  # noqa: E402,F401  registers the environments
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate  # noqa: E402
 from l2m.pipeline.nav.agents import make_agent  # noqa: E402
-from l2m.pipeline.nav.mapping import GlobalMap  # noqa: E402
+from l2m.pipeline.nav.mapping import GlobalMap, MapConfig  # noqa: E402
+from l2m.pipeline.stage import RecipeMismatch  # noqa: E402
 from l2m.pipeline.rl import RLError, require_rl  # noqa: E402
 from l2m.pipeline.rl import envs as rl_envs  # noqa: E402
-from l2m.pipeline.rl.envs import L2MEnv, RLEnvConfig  # noqa: E402
-from l2m.pipeline.rl.policy_input import InputConfig, egocentric_crop  # noqa: E402
-from l2m.pipeline.train_rl import RLTrainConfig, train_rl  # noqa: E402
+from l2m.pipeline.rl.config import InputConfig, RLEnvConfig, RLTrainConfig  # noqa: E402
+from l2m.pipeline.rl.envs import L2MEnv  # noqa: E402
+from l2m.pipeline.rl.policy_input import egocentric_crop  # noqa: E402
+from l2m.pipeline.train_rl import train_rl  # noqa: E402
 from l2m.sim.env import Env  # noqa: E402
 from l2m.sim.rooms import build_room  # noqa: E402
 from l2m.sim.types import FORWARD, LEFT, StepInfo  # noqa: E402
@@ -109,7 +111,7 @@ def test_reward_is_new_area_minus_damage_penalty(monkeypatch):
     env = L2MEnv(config)
     _, rewards = rollout(env, 0, [LEFT, LEFT, FORWARD] + [FORWARD] * 40)
     sim = env._sim
-    scored = GlobalMap(config.inputs.map, sim.record[0][0].odometry[:2])
+    scored = GlobalMap(MapConfig(), sim.record[0][0].odometry[:2])
     scored.integrate(sim.record[0][0].depth, sim.record[0][0].odometry, sim.camera)
     expected, damage = [], 0.0
     for obs, feedback in sim.record[1:]:
@@ -163,15 +165,14 @@ def test_egocentric_crop_is_heading_up():
 
 
 def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
-    env = RLEnvConfig(maps="1", **TINY)
-    config = RLTrainConfig(env=env, steps=64, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, checkpoint_every=32)
+    config = RLTrainConfig(maps="1", **TINY, steps=64, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, checkpoint_every=32)
     out = tmp_path / "rl"
     first = train_rl(config, out, quiet=True)
     assert first["samples"] == 64 and (out / "ppo.zip").is_file()
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["ppo_32_steps.zip", "ppo_64_steps.zip"]
     with pytest.raises(RLError, match="--resume"):
         train_rl(config, out, quiet=True)
-    with pytest.raises(RLError, match="different recipe"):
+    with pytest.raises(RecipeMismatch, match="recorded with seed 0, this run has 1"):
         train_rl(dataclasses.replace(config, steps=128, seed=1), out, resume=True, quiet=True)
     second = train_rl(dataclasses.replace(config, steps=128), out, resume=True, quiet=True)
     assert second["samples"] == 128 and second["resumed_from"] == 64 and second["samples_this_run"] == 64
@@ -197,8 +198,7 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
 
 
 def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):
-    env = RLEnvConfig(task="navigation", maps="1,2", **TINY)
-    config = RLTrainConfig(env=env, steps=64, n_envs=2, n_steps=16, batch_size=32, n_epochs=1, checkpoint_every=32)
+    config = RLTrainConfig(task="navigation", maps="1,2", **TINY, steps=64, n_envs=2, n_steps=16, batch_size=32, n_epochs=1, checkpoint_every=32)
     trained = train_rl(config, tmp_path / "rl", quiet=True)
     assert trained["samples"] == 64
     eval_config = EvalConfig(

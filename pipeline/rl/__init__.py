@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import importlib.util
 
+from l2m.errors import L2MError
+
 INSTALL = "pip install '.[rl]'"
 
 
-class RLError(Exception):
+class RLError(L2MError):
     """An RL run or model that cannot be used; the message is one line."""
 
 

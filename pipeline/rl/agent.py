@@ -97,7 +97,7 @@ class PPOAgent(MappingAgent):
 
     def __init__(self, name: str, model_path: str | Path, config: AgentConfig = AgentConfig(), seed: int = 0) -> None:
         super().__init__(config, None, seed)
-        from .envs import RLEnvConfig
+        from .config import RLEnvConfig
 
         self.model = load_policy(model_path)
         self.env_config = RLEnvConfig.from_json(self.model.l2m_env)

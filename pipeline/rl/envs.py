@@ -29,13 +29,12 @@ An episode terminates on death (total damage >= the protocol's max damage) or,
 navigating, when the *true* pose comes within the protocol's success radius (the
 environment's judgement, as in the evaluation; the agent never sees the true
 pose). It is truncated at the protocol's step limit. Limits, radius and damage
-budgets are :class:`~l2m.pipeline.evaluate.EvalConfig`'s.
+budgets are :class:`~l2m.pipeline.evaluate.EvalConfig`'s (``PROTOCOL``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
 from typing import Any
 
 import cv2
@@ -44,76 +43,14 @@ import numpy as np
 from gymnasium import spaces
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
-from l2m.sim.maps import MapSpecError, parse_map_spec
-from l2m.sim.types import ACTIONS, EnvConfig, Feedback
+from l2m.sim.maps import parse_map_spec
+from l2m.sim.types import ACTIONS, Feedback
 
-from ..evaluate import EvalConfig, relative_goal
-from .policy_input import CROP_CHANNELS, GOAL_RANGE, InputConfig, PolicyInput
+from ..evaluate import relative_goal
+from .config import PROTOCOL, RLEnvConfig
+from .policy_input import CROP_CHANNELS, GOAL_RANGE, PolicyInput
 
-RL_TASKS = ("exploration", "navigation")
 MAPS_CACHED = 8  # sim environments kept per gym environment (a map costs ~0.2 s to generate)
-PROTOCOL = EvalConfig()  # the evaluation's protocol: step limits, death, success radius
-
-
-@dataclass(frozen=True)
-class RLEnvConfig:
-    """Everything that shapes an RL episode besides the seed."""
-
-    task: str = "exploration"  # exploration or navigation
-    maps: str = "train"  # map spec the episodes draw from: train, test, A-B or A,B,C
-    random_start: bool = True  # start anywhere free (True) or at the map's start (the protocol's)
-    resolution: str = PROTOCOL.resolution  # camera image WxH; the policy sees inputs.image
-    monsters: bool = True
-    area_reward: float = 0.1  # reward per m² of newly explored area
-    damage_penalty: float = 0.02  # penalty per point of damage (death at 100 costs 2, ~20 m² of exploring)
-    progress_reward: float = 0.1  # navigation: reward per m of progress towards the goal estimate
-    success_reward: float = 10.0  # navigation: reward for reaching the goal
-    inputs: InputConfig = field(default_factory=InputConfig)
-
-    def __post_init__(self) -> None:
-        problems = []
-        if self.task not in RL_TASKS:
-            problems.append(f"task must be exploration or navigation, got {self.task!r}")
-        try:
-            parse_map_spec(self.maps)
-        except MapSpecError as exc:
-            problems.append(str(exc))
-        try:
-            self.env
-        except ValueError as exc:
-            problems.append(str(exc))
-        for name in ("area_reward", "damage_penalty", "progress_reward", "success_reward"):
-            if getattr(self, name) < 0:
-                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
-        if problems:
-            raise ValueError("invalid RLEnvConfig: " + "; ".join(problems))
-
-    @property
-    def env(self) -> EnvConfig:
-        try:
-            w, h = (int(v) for v in self.resolution.lower().split("x"))
-        except ValueError:
-            raise ValueError(f"resolution must be WxH (e.g. 96x72), got {self.resolution!r}") from None
-        return EnvConfig(width=w, height=h, monsters=self.monsters)
-
-    @property
-    def max_steps(self) -> int:
-        """The protocol's step limit of this task [steps]."""
-        return PROTOCOL.exploration_steps if self.task == "exploration" else PROTOCOL.navigation_steps
-
-    @property
-    def max_damage(self) -> float:
-        return PROTOCOL.exploration_max_damage if self.task == "exploration" else PROTOCOL.navigation_max_damage
-
-    def to_json(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "inputs"}
-        inputs = {f.name: getattr(self.inputs, f.name) for f in fields(self.inputs) if f.name != "map"}
-        return out | {"inputs": inputs}
-
-    @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "RLEnvConfig":
-        """The config :meth:`to_json` wrote (the map config is always the default ``MapConfig``)."""
-        return cls(**{k: v for k, v in data.items() if k != "inputs"}, inputs=InputConfig(**data.get("inputs", {})))
 
 
 def observation_space(config: RLEnvConfig) -> spaces.Dict:
@@ -157,7 +94,7 @@ class L2MEnv(gym.Env):
         if map_seed not in self._sims:
             if len(self._sims) >= MAPS_CACHED:
                 self._sims.pop(next(iter(self._sims)))
-            self._sims[map_seed] = Env(generate_map(map_seed), self.config.env)
+            self._sims[map_seed] = Env(generate_map(map_seed), self.config.sim)
         return self._sims[map_seed]
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:

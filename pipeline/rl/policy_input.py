@@ -16,52 +16,16 @@ so the policy sees the same inputs in training and under the protocol.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.types import Observation
 
 from ..nav.mapping import GlobalMap, MapConfig
+from .config import InputConfig
 
 GOAL_RANGE = 200.0  # |forward|, |left| of the goal are clipped to this [m]: more than any map's diagonal
 CROP_CHANNELS = 3  # explored, obstacle, visited
-
-
-@dataclass(frozen=True)
-class InputConfig:
-    """The shape of the policy's inputs."""
-
-    image: str = "48x36"  # rgb and depth are resized to this WxH [px] (the camera may render larger)
-    max_depth: float = 10.0  # depth is clipped to this [m] (the scanline's trusted range)
-    small_crop: float = 8.0  # side of the small-scale map crop [m]
-    large_crop: float = 40.0  # side of the large-scale map crop [m]
-    crop_pixels: int = 32  # side of both crops [px]
-    trail_radius: float = 0.25  # a visited pose marks the cells within this radius [m] (the body's)
-    map: MapConfig = MapConfig()
-
-    def __post_init__(self) -> None:
-        problems = []
-        try:
-            w, h = self.image_size
-            if w < 8 or h < 8:
-                problems.append(f"image must be at least 8x8, got {self.image}")
-        except ValueError:
-            problems.append(f"image must be WxH (e.g. 48x36), got {self.image!r}")
-        if self.max_depth <= 0:
-            problems.append(f"max_depth must be > 0, got {self.max_depth}")
-        if not 0 < self.small_crop <= self.large_crop:
-            problems.append(f"crops must satisfy 0 < small_crop <= large_crop, got {self.small_crop}, {self.large_crop}")
-        if self.crop_pixels < 8:
-            problems.append(f"crop_pixels must be >= 8, got {self.crop_pixels}")
-        if problems:
-            raise ValueError("invalid InputConfig: " + "; ".join(problems))
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        w, h = (int(v) for v in self.image.lower().split("x"))
-        return w, h
 
 
 def egocentric_crop(
@@ -118,14 +82,14 @@ class PolicyInput:
         """``goal``: navigation only, relative to the start as (forward, left) [m] in its frame."""
         self.config = config
         self.camera = camera
-        self.map = GlobalMap(config.map, (float(start_odometry[0]), float(start_odometry[1])))
+        self.map = GlobalMap(MapConfig(), (float(start_odometry[0]), float(start_odometry[1])))
         self.visited = np.zeros(self.map.grid.shape, dtype=bool)
         self.goal_xy: tuple[float, float] | None = None  # the goal in the odometry frame [m]
         if goal is not None:
             x0, y0, th = start_odometry
             fwd, left = goal
             self.goal_xy = (x0 + fwd * math.cos(th) - left * math.sin(th), y0 + fwd * math.sin(th) + left * math.cos(th))
-        r = config.trail_radius / config.map.cell_size
+        r = config.trail_radius / self.map.config.cell_size
         n = int(math.ceil(r))
         rows, cols = np.mgrid[-n : n + 1, -n : n + 1]
         self._trail = np.stack([rows[rows**2 + cols**2 <= r * r], cols[rows**2 + cols**2 <= r * r]], axis=1)
