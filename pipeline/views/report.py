@@ -2,18 +2,28 @@
 
 Keys of the report (all numbers are plain JSON):
 
-- ``exploration[split][agent]``: runs, explored area at the end (mean, min, max)
-  [m²], damage and steps (mean), deaths (episodes ended by damage), and the
-  coverage curve (``steps``, ``mean``, ``min``, ``max``); split is ``dense``,
-  ``sparse`` or ``all``.
-- ``navigation[split][agent]``: trials, success rate and SPL at the headline
-  damage budget, mean damage, and ``success_vs_damage`` (budgets, rates).
+- ``exploration[split][agent]``: maps, runs, explored area at the end (mean,
+  min, max) [m²], damage and steps (mean), deaths (episodes ended by damage) and
+  the death rate, and the coverage curve (``steps``, ``mean``, ``min``, ``max``,
+  ``ci95_low``, ``ci95_high``); split is ``dense``, ``sparse`` or ``all``.
+- ``navigation[split][agent]``: maps, trials, success rate and SPL at the
+  headline damage budget, mean damage, reached at any damage, and
+  ``success_vs_damage`` (budgets, rates, ``rate_ci95``).
 - ``segmentation[split]``: IoU, precision, recall of the non-navigable class, frames.
-- ``ratios``: each affordance agent over its geometric twin; the headline ratios
-  ``exploration_dense_ratio``, ``exploration_sparse_ratio`` (``frontier+affordance``
-  over ``frontier``, explored area) and ``navigation_success_ratio``
-  (``nav+affordance`` over ``nav``, success rate over all maps) at the top level.
-  A ratio over a baseline of 0 is ``null``.
+- ``ratios[task][split]``: each affordance agent over its geometric twin
+  (``ratios[task + "_vs_depth"]``: over the depth-image geometric agent); the
+  headline ratios ``exploration_dense_ratio``, ``exploration_sparse_ratio``
+  (``frontier+affordance`` over ``frontier``, explored area) and
+  ``navigation_success_ratio`` (``nav+affordance`` over ``nav``, success rate
+  over all maps), and the same three ``*_vs_depth``, at the top level. A ratio
+  over a baseline of 0 is ``null``, and so is its interval.
+
+Beside every mean and rate ``<figure>`` sits ``<figure>_ci95: [low, high]``, its
+95% interval (:mod:`~l2m.pipeline.views.stats`: Wilson for rates, a percentile
+bootstrap over maps for means and ratios; an unbounded end is ``null``), and
+beside every ratio ``<ratio>_p_value``, the paired sign-flip permutation test
+over maps of the per-map difference behind it. Resamples are seeded per figure,
+so the report is the same bytes for the same results.
 """
 
 from __future__ import annotations
@@ -24,7 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from . import stats
+
 SPLITS = ("dense", "sparse", "all")
+DEPTH = "-depth"  # the suffix of the depth-image geometric agents, the stronger baseline
 
 
 def _twin(agent: str) -> str:
@@ -41,6 +54,29 @@ def _in(result: dict, split: str) -> bool:
     return split == "all" or result["split"] == split
 
 
+def _maps(rs: list[dict]) -> list[int]:
+    return sorted({r["map_seed"] for r in rs})
+
+
+def _per_map(rs: list[dict], value, maps: list[int] | None = None) -> list[np.ndarray]:
+    """``value(r)`` of the runs on each map (of ``maps``, default every map of ``rs``), one array per map."""
+    return [np.array([value(r) for r in rs if r["map_seed"] == m], dtype=np.float64) for m in (maps or _maps(rs))]
+
+
+def _round_interval(interval, digits: int = 4) -> list[float | None] | None:
+    if interval is None:
+        return None
+    return [None if v is None else round(float(v), digits) for v in interval]
+
+
+def _mean_ci(rs: list[dict], value, key: str, digits: int) -> list[float | None] | None:
+    return _round_interval(stats.bootstrap_mean_interval(_per_map(rs, value), stats.seed_of(key)), digits)
+
+
+def _rate_ci(successes: list[bool]) -> list[float | None] | None:
+    return _round_interval(stats.wilson_interval(int(sum(successes)), len(successes)))
+
+
 def _exploration(results: list[dict], config) -> dict:
     samples = math.ceil(config.exploration_steps / config.coverage_every)
     out: dict[str, dict] = {}
@@ -50,22 +86,35 @@ def _exploration(results: list[dict], config) -> dict:
             rs = [r for r in results if r["task"] == "exploration" and r["agent"] == agent and _in(r, split)]
             if not rs:
                 continue
+            key = f"exploration/{split}/{agent}"
             area = np.array([r["explored_area"] for r in rs])
-            curves = np.array([(r["coverage_curve"] + [r["explored_area"]] * samples)[:samples] for r in rs])
+            curve_of = {id(r): (r["coverage_curve"] + [r["explored_area"]] * samples)[:samples] for r in rs}
+            curves = np.array(list(curve_of.values()))
+            band = stats.bootstrap_curve_interval(
+                [np.array([curve_of[id(r)] for r in rs if r["map_seed"] == m]) for m in _maps(rs)], stats.seed_of(key + "/curve")
+            )
+            deaths = [r["damage"] >= config.exploration_max_damage for r in rs]
             out[split][agent] = {
                 "runs": len(rs),
-                "maps": len({r["map_seed"] for r in rs}),
+                "maps": len(_maps(rs)),
                 "area_mean": round(float(area.mean()), 3),
+                "area_mean_ci95": _mean_ci(rs, lambda r: r["explored_area"], key + "/area", 3),
                 "area_min": round(float(area.min()), 3),
                 "area_max": round(float(area.max()), 3),
                 "damage_mean": round(float(np.mean([r["damage"] for r in rs])), 3),
+                "damage_mean_ci95": _mean_ci(rs, lambda r: r["damage"], key + "/damage", 3),
                 "steps_mean": round(float(np.mean([r["steps"] for r in rs])), 1),
-                "deaths": sum(r["damage"] >= config.exploration_max_damage for r in rs),
+                "steps_mean_ci95": _mean_ci(rs, lambda r: r["steps"], key + "/steps", 1),
+                "deaths": sum(deaths),
+                "death_rate": round(float(np.mean(deaths)), 4),
+                "death_rate_ci95": _rate_ci(deaths),
                 "curve": {
                     "steps": [k * config.coverage_every for k in range(samples)],
                     "mean": np.round(curves.mean(axis=0), 3).tolist(),
                     "min": np.round(curves.min(axis=0), 3).tolist(),
                     "max": np.round(curves.max(axis=0), 3).tolist(),
+                    "ci95_low": np.round(band[0], 3).tolist(),
+                    "ci95_high": np.round(band[1], 3).tolist(),
                 },
             }
     return out
@@ -75,30 +124,95 @@ def _success(r: dict, budget: float) -> bool:
     return bool(r["reached"]) and r["damage_at_goal"] <= budget
 
 
+def _spl(r: dict, budget: float) -> float:
+    """SPL (Anderson et al. 2018) of one trial: S_i * l_i / max(p_i, l_i)."""
+    return _success(r, budget) * r["shortest_path"] / max(r["travelled"], r["shortest_path"], 1e-9)
+
+
 def _navigation(results: list[dict], config) -> dict:
     out: dict[str, dict] = {}
     budgets = list(config.damage_budgets)
+    headline = config.navigation_max_damage
     for split in SPLITS:
         out[split] = {}
         for agent in config.navigation_agents:
             rs = [r for r in results if r["task"] == "navigation" and r["agent"] == agent and _in(r, split)]
             if not rs:
                 continue
-            ok = [_success(r, config.navigation_max_damage) for r in rs]
-            # SPL (Anderson et al. 2018): mean over trials of S_i * l_i / max(p_i, l_i).
-            spl = [s * r["shortest_path"] / max(r["travelled"], r["shortest_path"], 1e-9) for s, r in zip(ok, rs)]
+            key = f"navigation/{split}/{agent}"
+            ok = [_success(r, headline) for r in rs]
+            reached = [bool(r["reached"]) for r in rs]
             out[split][agent] = {
                 "trials": len(rs),
+                "maps": len(_maps(rs)),
                 "success_rate": round(float(np.mean(ok)), 4),
-                "spl": round(float(np.mean(spl)), 4),
+                "success_rate_ci95": _rate_ci(ok),
+                "spl": round(float(np.mean([_spl(r, headline) for r in rs])), 4),
+                "spl_ci95": _mean_ci(rs, lambda r: _spl(r, headline), key + "/spl", 4),
                 "damage_mean": round(float(np.mean([r["damage"] for r in rs])), 3),
-                "reached_any_damage": round(float(np.mean([bool(r["reached"]) for r in rs])), 4),
+                "damage_mean_ci95": _mean_ci(rs, lambda r: r["damage"], key + "/damage", 3),
+                "reached_any_damage": round(float(np.mean(reached)), 4),
+                "reached_any_damage_ci95": _rate_ci(reached),
                 "success_vs_damage": {
                     "budgets": [b if math.isfinite(b) else "inf" for b in budgets],
                     "rate": [round(float(np.mean([_success(r, b) for r in rs])), 4) for b in budgets],
+                    "rate_ci95": [_rate_ci([_success(r, b) for r in rs]) for b in budgets],
                 },
             }
     return out
+
+
+def _paired_ratio(results: list[dict], task: str, split: str, agent: str, baseline: str, value) -> dict[str, Any]:
+    """``agent`` over ``baseline`` on the maps both ran: the ratio of means, its bootstrap interval over maps,
+    and the sign-flip p-value of the per-map mean differences."""
+    rs = [r for r in results if r["task"] == task and _in(r, split)]
+    mine = [r for r in rs if r["agent"] == agent]
+    theirs = [r for r in rs if r["agent"] == baseline]
+    maps = sorted(set(_maps(mine)) & set(_maps(theirs)))
+    if not maps:
+        return {"ratio": None, "ci95": None, "p_value": None}
+    num, den = _per_map(mine, value, maps), _per_map(theirs, value, maps)
+    key = f"{task}/{split}/{agent}/{baseline}"
+    ratio = _ratio(float(np.concatenate(num).mean()), float(np.concatenate(den).mean()))
+    differences = np.array([a.mean() - b.mean() for a, b in zip(num, den)])
+    return {
+        # A ratio over a baseline of 0 is null, and so is its interval.
+        "ratio": ratio,
+        "ci95": None if ratio is None else _round_interval(stats.bootstrap_ratio_interval(num, den, stats.seed_of(key))),
+        "p_value": _round_interval([stats.sign_flip_p_value(differences, stats.seed_of(key + "/p"))], 6)[0],
+    }
+
+
+def _ratios(results: list[dict], config, exploration: dict, navigation: dict) -> dict[str, Any]:
+    """Each affordance agent over its geometric twin (``ratios[task]``) and over the depth-image geometric agent
+    (``ratios[task + "_vs_depth"]``): per split, ``<agent>``, ``<agent>_ci95``, ``<agent>_p_value``."""
+    headline = config.navigation_max_damage
+    figures = {
+        "exploration": (exploration, lambda r: r["explored_area"]),
+        "navigation": (navigation, lambda r: float(_success(r, headline))),
+    }
+    ratios: dict[str, Any] = {}
+    for task, (table, value) in figures.items():
+        for suffix, baseline_of in (("", _twin), ("_vs_depth", lambda a: _twin(a) + DEPTH)):
+            ratios[task + suffix] = {}
+            for split, agents in table.items():
+                for agent in agents:
+                    if not agent.endswith("+affordance") or baseline_of(agent) not in agents:
+                        continue
+                    paired = _paired_ratio(results, task, split, agent, baseline_of(agent), value)
+                    row = ratios[task + suffix].setdefault(split, {})
+                    row[agent], row[f"{agent}_ci95"], row[f"{agent}_p_value"] = paired["ratio"], paired["ci95"], paired["p_value"]
+    return ratios
+
+
+HEADLINES = {  # top-level key -> (ratios table, split, agent)
+    "exploration_dense_ratio": ("exploration", "dense", "frontier+affordance"),
+    "exploration_sparse_ratio": ("exploration", "sparse", "frontier+affordance"),
+    "navigation_success_ratio": ("navigation", "all", "nav+affordance"),
+    "exploration_dense_ratio_vs_depth": ("exploration_vs_depth", "dense", "frontier+affordance"),
+    "exploration_sparse_ratio_vs_depth": ("exploration_vs_depth", "sparse", "frontier+affordance"),
+    "navigation_success_ratio_vs_depth": ("navigation_vs_depth", "all", "nav+affordance"),
+}
 
 
 def _segmentation(results: list[dict]) -> dict:
@@ -122,15 +236,7 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     """The report dict (without model and config) from every unit's result."""
     exploration = _exploration(results, config)
     navigation = _navigation(results, config)
-    ratios: dict[str, Any] = {"exploration": {}, "navigation": {}}
-    for split, agents in exploration.items():
-        for agent, row in agents.items():
-            if agent.endswith("+affordance") and _twin(agent) in agents:
-                ratios["exploration"].setdefault(split, {})[agent] = _ratio(row["area_mean"], agents[_twin(agent)]["area_mean"])
-    for split, agents in navigation.items():
-        for agent, row in agents.items():
-            if agent.endswith("+affordance") and _twin(agent) in agents:
-                ratios["navigation"].setdefault(split, {})[agent] = _ratio(row["success_rate"], agents[_twin(agent)]["success_rate"])
+    ratios = _ratios(results, config, exploration, navigation)
     maps: dict[str, list[int]] = {"dense": [], "sparse": []}
     for r in results:
         if r["map_seed"] not in maps[r["split"]]:
@@ -141,10 +247,10 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
         "navigation": navigation,
         "segmentation": _segmentation(results),
         "ratios": ratios,
-        "exploration_dense_ratio": ratios["exploration"].get("dense", {}).get("frontier+affordance"),
-        "exploration_sparse_ratio": ratios["exploration"].get("sparse", {}).get("frontier+affordance"),
-        "navigation_success_ratio": ratios["navigation"].get("all", {}).get("nav+affordance"),
     }
+    for key, (table, split, agent) in HEADLINES.items():
+        row = ratios.get(table, {}).get(split, {})
+        report[key], report[f"{key}_ci95"], report[f"{key}_p_value"] = (row.get(agent), row.get(f"{agent}_ci95"), row.get(f"{agent}_p_value"))
     return report
 
 
@@ -156,40 +262,72 @@ def _fmt(x: Any, digits: int = 2) -> str:
     return str(x)
 
 
+def _ci(interval: list | None, digits: int = 2) -> str:
+    """``[low, high]`` for a table cell; an unbounded end reads as ∞."""
+    if interval is None:
+        return "n/a"
+    low, high = (_fmt(v, digits) if v is not None else "∞" for v in interval)
+    return f"[{low}, {high}]"
+
+
+def _with_ci(row: dict, key: str, digits: int = 2) -> str:
+    return f"{_fmt(row[key], digits)} {_ci(row.get(key + '_ci95'), digits)}"
+
+
+def _ratio_cell(ratios: dict, split: str, agent: str) -> str:
+    if agent not in ratios.get(split, {}):
+        return ""
+    row = ratios[split]
+    return f"{_fmt(row[agent])} {_ci(row[agent + '_ci95'])}, p = {_fmt(row[agent + '_p_value'], 3)}"
+
+
 def write_markdown(report: dict[str, Any]) -> str:
-    """report.md: the headline ratios, then a table per task."""
+    """report.md: the headline ratios with their intervals and p-values, then a table per task."""
     lines = ["# Evaluation report", ""]
     if report.get("model"):
         lines += [f"Model: `{report['model']}`", ""]
     maps = report["maps"]
     lines += [f"Maps: hazard-dense {maps['dense']}, hazard-sparse {maps['sparse']}.", ""]
-    lines += ["## Headline", "", "| figure | value |", "|---|---|"]
-    for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
-        lines.append(f"| `{key}` | {_fmt(report.get(key))} |")
+    lines += [
+        "Intervals are 95%: Wilson for rates, percentile bootstrap over maps for means and ratios. "
+        "p: paired sign-flip permutation test over maps of the difference behind each ratio (two-sided).",
+        "",
+    ]
+    lines += ["## Headline", "", "| figure | value | 95% CI | p |", "|---|---|---|---|"]
+    for key in HEADLINES:
+        if key in report and (report[key] is not None or not key.endswith("_vs_depth")):
+            lines.append(f"| `{key}` | {_fmt(report.get(key))} | {_ci(report.get(key + '_ci95'))} | {_fmt(report.get(key + '_p_value'), 3)} |")
     seg = report["segmentation"].get("all")
     if seg:
-        lines.append(f"| segmentation IoU (non-navigable) | {_fmt(seg['iou'], 3)} |")
+        lines.append(f"| segmentation IoU (non-navigable) | {_fmt(seg['iou'], 3)} | | |")
     lines.append("")
+    ratios = report["ratios"]
     if any(report["exploration"].values()):
         lines += ["## Exploration (explored area at the end, m²)", ""]
-        lines += ["| split | agent | runs | mean | min | max | damage | deaths | ratio to twin |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "| split | agent | maps | runs | mean [95% CI] | min | max | damage [95% CI] | deaths | ratio to twin [95% CI], p | ratio to depth agent [95% CI], p |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for split, agents in report["exploration"].items():
             for agent, row in agents.items():
-                ratio = report["ratios"]["exploration"].get(split, {}).get(agent, "")
                 lines.append(
-                    f"| {split} | {agent} | {row['runs']} | {_fmt(row['area_mean'], 1)} | {_fmt(row['area_min'], 1)} | "
-                    f"{_fmt(row['area_max'], 1)} | {_fmt(row['damage_mean'], 1)} | {row['deaths']} | {_fmt(ratio) if ratio != '' else ''} |"
+                    f"| {split} | {agent} | {row['maps']} | {row['runs']} | {_with_ci(row, 'area_mean', 1)} | {_fmt(row['area_min'], 1)} | "
+                    f"{_fmt(row['area_max'], 1)} | {_with_ci(row, 'damage_mean', 1)} | {row['deaths']} | "
+                    f"{_ratio_cell(ratios['exploration'], split, agent)} | {_ratio_cell(ratios['exploration_vs_depth'], split, agent)} |"
                 )
         lines += ["", "![coverage](coverage.png)", ""]
     if any(report["navigation"].values()):
         lines += ["## Navigation", ""]
-        lines += ["| split | agent | trials | success | SPL | damage | reached (any damage) | ratio to twin |", "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "| split | agent | maps | trials | success [95% CI] | SPL [95% CI] | damage [95% CI] | reached (any damage) [95% CI] | ratio to twin [95% CI], p | ratio to depth agent [95% CI], p |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for split, agents in report["navigation"].items():
             for agent, row in agents.items():
-                ratio = report["ratios"]["navigation"].get(split, {}).get(agent, "")
                 lines.append(
-                    f"| {split} | {agent} | {row['trials']} | {_fmt(row['success_rate'])} | {_fmt(row['spl'])} | "
-                    f"{_fmt(row['damage_mean'], 1)} | {_fmt(row['reached_any_damage'])} | {_fmt(ratio) if ratio != '' else ''} |"
+                    f"| {split} | {agent} | {row['maps']} | {row['trials']} | {_with_ci(row, 'success_rate')} | {_with_ci(row, 'spl')} | "
+                    f"{_with_ci(row, 'damage_mean', 1)} | {_with_ci(row, 'reached_any_damage')} | "
+                    f"{_ratio_cell(ratios['navigation'], split, agent)} | {_ratio_cell(ratios['navigation_vs_depth'], split, agent)} |"
                 )
         lines += ["", "![success vs damage](success_vs_damage.png)", ""]
     if report["segmentation"]:
@@ -204,8 +342,8 @@ def write_markdown(report: dict[str, Any]) -> str:
 
 
 def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
-    """coverage.png (area over time per split, mean with min-max band: the paper's Fig. 4) and
-    success_vs_damage.png (Fig. 5). Returns the files written."""
+    """coverage.png (area over time per split, the mean with its 95% bootstrap band over maps: the paper's
+    Fig. 4) and success_vs_damage.png (Fig. 5, with Wilson 95% bands). Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,8 +357,8 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
         for ax, (split, agents) in zip(axes[0], sorted(exploration.items())):
             for agent, row in agents.items():
                 c = row["curve"]
-                ax.plot(c["steps"], c["mean"], label=agent)
-                ax.fill_between(c["steps"], c["min"], c["max"], alpha=0.2)
+                (line,) = ax.plot(c["steps"], c["mean"], label=agent)
+                ax.fill_between(c["steps"], c["ci95_low"], c["ci95_high"], alpha=0.25, color=line.get_color())
             ax.set(title=f"hazard-{split}", xlabel="step", ylabel="explored area [m²]")
             ax.legend(loc="upper left")
         written.append(_save(fig, out_dir / "coverage.png", atomic_path, plt))
@@ -229,8 +367,11 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6, 4))
         for agent, row in navigation.items():
             budgets = row["success_vs_damage"]["budgets"]
-            finite = [(b, r) for b, r in zip(budgets, row["success_vs_damage"]["rate"]) if b != "inf"]
-            ax.step([b for b, _ in finite], [r for _, r in finite], where="post", label=agent)
+            curve = row["success_vs_damage"]
+            finite = [(b, r, ci) for b, r, ci in zip(budgets, curve["rate"], curve["rate_ci95"]) if b != "inf"]
+            x = [b for b, _, _ in finite]
+            (line,) = ax.step(x, [r for _, r, _ in finite], where="post", label=agent)
+            ax.fill_between(x, [ci[0] for _, _, ci in finite], [ci[1] for _, _, ci in finite], step="post", alpha=0.2, color=line.get_color())
         ax.set(xlabel="maximum damage permitted", ylabel="success rate", ylim=(0, 1.05), title="navigation")
         ax.legend(loc="upper left")
         written.append(_save(fig, out_dir / "success_vs_damage.png", atomic_path, plt))

@@ -1,0 +1,150 @@
+"""The report's figures on hand-made episode results: success vs damage, SPL, intervals, p-values, splits."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from l2m.pipeline.evaluate import EvalConfig
+from l2m.pipeline.views import stats
+from l2m.pipeline.views.report import aggregate, write_markdown
+
+CONFIG = EvalConfig(
+    maps="1000-1011",
+    exploration_agents=("frontier", "frontier+affordance"),
+    navigation_agents=("nav", "nav+affordance"),
+    exploration_steps=30,
+    coverage_every=10,
+)
+
+
+def nav(agent, map_seed, reached, damage_at_goal=0.0, travelled=10.0, shortest=10.0, split="dense", run=0):
+    return {
+        "task": "navigation", "agent": agent, "map_seed": map_seed, "run": run, "split": split, "steps": 100,
+        "damage": damage_at_goal if reached else 50.0, "reached": reached,
+        "damage_at_goal": damage_at_goal if reached else None, "travelled": travelled, "shortest_path": shortest,
+    }  # fmt: skip
+
+
+def explo(agent, map_seed, area, split="dense", run=0, damage=0.0):
+    return {
+        "task": "exploration", "agent": agent, "map_seed": map_seed, "run": run, "split": split, "steps": 30,
+        "damage": damage, "explored_area": area, "coverage_curve": [0.0, area / 2, area],
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "k, n, low, high", [(0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0), (5, 10, 0.2366, 0.7634), (1, 2, 0.0945, 0.9055)]
+)
+def test_wilson_interval_matches_the_textbook_values(k, n, low, high):
+    lo, hi = stats.wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-4) and hi == pytest.approx(high, abs=1e-4)
+    assert stats.wilson_interval(0, 0) is None
+    with pytest.raises(ValueError):
+        stats.wilson_interval(11, 10)
+
+
+def test_success_against_every_damage_budget_and_spl():
+    results = [
+        nav("nav", 1000, True, 0.0, travelled=20.0),  # success, SPL 10 / 20
+        nav("nav", 1001, True, 30.0),  # success up from budget 40, SPL 1
+        nav("nav", 1002, True, 120.0),  # over the headline budget of 100: a failure there, SPL 0
+        nav("nav", 1003, False),
+    ]
+    row = aggregate(results, CONFIG)["navigation"]["all"]["nav"]
+    assert row["trials"] == 4 and row["maps"] == 4
+    assert row["success_rate"] == 0.5 and row["reached_any_damage"] == 0.75
+    assert row["spl"] == pytest.approx((0.5 + 1.0) / 4)
+    curve = row["success_vs_damage"]
+    assert curve["budgets"] == [0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, "inf"]
+    assert curve["rate"] == [0.25, 0.25, 0.5, 0.5, 0.5, 0.5, 0.75, 0.75, 0.75]
+    assert row["success_rate_ci95"] == [round(v, 4) for v in stats.wilson_interval(2, 4)]
+    assert curve["rate_ci95"][0] == [round(v, 4) for v in stats.wilson_interval(1, 4)]
+    assert row["reached_any_damage_ci95"] == [round(v, 4) for v in stats.wilson_interval(3, 4)]
+    low, high = row["spl_ci95"]
+    assert 0.0 <= low <= row["spl"] <= high <= 1.0
+
+
+def test_a_ratio_over_a_baseline_of_zero_is_null_with_no_interval():
+    results = [nav("nav", s, False) for s in range(1000, 1004)] + [nav("nav+affordance", s, s < 1002) for s in range(1000, 1004)]
+    report = aggregate(results, CONFIG)
+    assert report["navigation"]["all"]["nav"]["success_rate"] == 0.0
+    assert report["navigation_success_ratio"] is None and report["navigation_success_ratio_ci95"] is None
+    # The paired test still says something: two of four maps better, none worse.
+    assert report["navigation_success_ratio_p_value"] == pytest.approx(0.5)  # 8 of 16 sign flips reach |mean| >= 0.5
+    assert report["exploration_dense_ratio"] is None  # no exploration results at all
+
+
+def test_dense_and_sparse_results_are_split_and_all_is_their_union():
+    results = [explo("frontier", 1000, 10.0, "dense"), explo("frontier+affordance", 1000, 30.0, "dense")]
+    results += [explo("frontier", 1001, 40.0, "sparse"), explo("frontier+affordance", 1001, 40.0, "sparse")]
+    report = aggregate(results, CONFIG)
+    assert report["maps"] == {"dense": [1000], "sparse": [1001]}
+    assert report["exploration"]["dense"]["frontier"]["area_mean"] == 10.0
+    assert report["exploration"]["sparse"]["frontier"]["area_mean"] == 40.0
+    assert report["exploration"]["all"]["frontier"]["area_mean"] == 25.0
+    assert report["exploration_dense_ratio"] == 3.0 and report["exploration_sparse_ratio"] == 1.0
+    assert report["ratios"]["exploration"]["all"]["frontier+affordance"] == pytest.approx(70 / 50)
+    # One map: every bootstrap resample is that map, so the interval is the point.
+    assert report["exploration_dense_ratio_ci95"] == [3.0, 3.0]
+    assert report["exploration"]["dense"]["frontier"]["area_mean_ci95"] == [10.0, 10.0]
+
+
+def test_sign_flip_p_value_on_constructed_cases():
+    assert stats.sign_flip_p_value(np.ones(5), seed=0) == pytest.approx(2 / 32)  # only all-+ and all-- reach the mean
+    assert stats.sign_flip_p_value(np.array([1.0, -1.0, 1.0, -1.0]), seed=0) == 1.0  # mean 0: every flip reaches it
+    # |3 + 2 - 2| = 3 is reached by +-(3, 2, 2), +-(3, 2, -2), +-(3, -2, 2), not by +-(3, -2, -2): 6 of 8.
+    assert stats.sign_flip_p_value(np.array([3.0, 2.0, -2.0]), seed=0) == pytest.approx(6 / 8)
+    assert stats.sign_flip_p_value(np.zeros(0), seed=0) is None
+    # 20 maps: seeded Monte Carlo. |d| = 1 everywhere with 6 negatives: exact p = P(|20 - 2K| >= 8), K ~ Bin(20, 1/2).
+    d = np.array([1.0] * 14 + [-1.0] * 6)
+    exact = sum(math.comb(20, k) for k in range(21) if abs(20 - 2 * k) >= 8) / 2**20
+    p = stats.sign_flip_p_value(d, seed=7)
+    assert p == stats.sign_flip_p_value(d, seed=7)
+    assert abs(p - exact) < 0.02
+
+
+def test_affordance_better_on_every_map_gives_the_exact_paired_p_value_and_an_interval_above_one():
+    results = []
+    for k, seed in enumerate(range(1000, 1006)):
+        results += [explo("frontier", seed, 10.0 + k), explo("frontier+affordance", seed, 2 * (10.0 + k) + 1)]
+    report = aggregate(results, CONFIG)
+    assert report["exploration_dense_ratio_p_value"] == pytest.approx(2 / 64)
+    low, high = report["exploration_dense_ratio_ci95"]
+    assert 2.0 < low <= report["exploration_dense_ratio"] <= high < 2.2
+
+
+def test_ratio_interval_of_a_constant_ratio_is_that_ratio_and_unbounded_ends_are_null():
+    num = [np.array([2.0, 4.0]), np.array([6.0])]
+    den = [np.array([1.0, 2.0]), np.array([3.0])]
+    assert stats.bootstrap_ratio_interval(num, den, seed=0) == (2.0, 2.0)
+    low, high = stats.bootstrap_ratio_interval([np.array([1.0]), np.array([1.0])], [np.array([0.0]), np.array([1.0])], seed=0)
+    assert low == 1.0 and high is None  # resamples of the map where the baseline is 0 alone are unbounded
+
+
+def test_report_is_deterministic_and_the_markdown_shows_intervals_and_p_values():
+    results = []
+    for seed in range(1000, 1008):
+        split = "dense" if seed % 2 else "sparse"
+        for run in range(2):
+            results += [explo("frontier", seed, 10.0 + seed % 5 + run, split, run), explo("frontier+affordance", seed, 15.0 + seed % 3, split, run)]
+            results += [nav("nav", seed, seed % 3 == 0, split=split, run=run), nav("nav+affordance", seed, seed % 4 != 0, split=split, run=run)]
+    first = json.dumps(aggregate(results, CONFIG))
+    assert json.dumps(aggregate(list(reversed(results)), CONFIG)) == first
+    report = json.loads(first)
+    row = report["exploration"]["dense"]["frontier"]
+    assert row["runs"] == 8 and row["maps"] == 4
+    assert row["area_mean_ci95"][0] <= row["area_mean"] <= row["area_mean_ci95"][1]
+    curve = row["curve"]
+    assert all(lo <= m <= hi for lo, m, hi in zip(curve["ci95_low"], curve["mean"], curve["ci95_high"]))
+    for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
+        assert report[key] is not None and 0.0 < report[f"{key}_p_value"] <= 1.0
+        low, high = report[f"{key}_ci95"]
+        assert low <= report[key] <= (math.inf if high is None else high)  # None: a resample's baseline was 0
+    report["config"] = {}
+    md = write_markdown(report)
+    ci = report["exploration_dense_ratio_ci95"]
+    assert f"| `exploration_dense_ratio` | {report['exploration_dense_ratio']:.2f} | [{ci[0]:.2f}, {ci[1]:.2f}] |" in md
+    assert "sign-flip" in md and "Wilson" in md
