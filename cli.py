@@ -128,7 +128,7 @@ def evaluate(
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
     maps: str = typer.Option("test", help="map seeds: test, train, A-B or A,B,C"),
     task: str = typer.Option("all", help="exploration, navigation, segmentation or all"),
-    runs: int = typer.Option(5, help="exploration episodes per map"),
+    runs: int = typer.Option(5, help="episodes per map, exploration and navigation (each with its own noise and monster seed)"),
     exploration_steps: int = typer.Option(2000, help="steps per exploration episode (it also ends at 100 damage)"),
     navigation_steps: int = typer.Option(1000, help="steps per navigation trial"),
     resolution: str = typer.Option("96x72", help="camera image WxH"),

@@ -6,11 +6,12 @@ Three tasks, each split into work units (one episode, or one map's frames) run
 through :func:`~l2m.pipeline.executor.run_units`:
 
 - **exploration**: each agent of ``exploration_agents``, ``runs`` episodes per
-  test map from the map's start, until ``exploration_steps`` or
+  test map from the map's start (each run with its own noise and monster seed), until ``exploration_steps`` or
   ``exploration_max_damage``. The metric is the floor area the centre scanline
   has observed [m²], measured by the scorer on a map built at the *true* pose (so
   odometry drift cannot inflate it), sampled every ``coverage_every`` steps.
-- **navigation**: each agent of ``navigation_agents``, one trial per map to
+- **navigation**: each agent of ``navigation_agents``, ``runs`` trials per map
+  (the same start and goal, each with its own noise and monster seed) to
   ``world.nav_goal``, given to the agent relative to its start; success when the
   true pose comes within ``success_radius`` within ``navigation_steps``. Trials
   run on past any damage, so success can be read against every damage budget;
@@ -67,7 +68,7 @@ class EvalConfig:
 
     maps: str = "test"  # map spec: test, train, A-B or A,B,C
     tasks: tuple[str, ...] = TASKS
-    runs: int = 5  # exploration episodes per map
+    runs: int = 5  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
     exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance")
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
@@ -369,7 +370,12 @@ def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) 
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, **base) for s in seeds]
     if "navigation" in config.tasks:
-        units += [Unit("navigation", s, agent=a, **base) for a in config.navigation_agents for s in seeds]
+        units += [
+            Unit("navigation", s, agent=a, run=r, **base)
+            for a in config.navigation_agents
+            for s in seeds
+            for r in range(config.runs)
+        ]
     if "exploration" in config.tasks:
         units += [
             Unit("exploration", s, agent=a, run=r, **base)
