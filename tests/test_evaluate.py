@@ -25,17 +25,18 @@ def perfect_mask_oracle(state: dict):
     return lambda rgbd: (~state["info"].navigability).astype(np.float32)
 
 
-def drive(world, name: str, steps: int = 250) -> tuple[bool, float, int]:
+def drive(world, name: str, steps: int = 250) -> tuple[bool, float, list]:
     env = Env(world, EnvConfig(width=64, height=48, monsters=False))
     state: dict = {}
     agent = make_agent(name, affordance=perfect_mask_oracle(state), seed=0)
     obs, state["info"] = env.reset(seed=0)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal))
-    feedback, damage, bumps = None, 0.0, 0
+    feedback, damage, bumps = None, 0.0, []
     for _ in range(steps):
         obs, feedback, state["info"] = env.step(agent.act(obs, feedback))
         damage += feedback.damage
-        bumps += feedback.bump
+        if feedback.bump:
+            bumps.append(state["info"].true_pose[:2])
         x, y, _ = state["info"].true_pose
         if math.hypot(x - world.nav_goal[0], y - world.nav_goal[1]) <= 0.5:
             return True, damage, bumps
@@ -50,12 +51,16 @@ def test_geometric_nav_drives_into_lava_the_affordance_agent_avoids():
     assert reached and damage == 0.0
 
 
-def test_geometric_nav_stalls_at_barrels_the_affordance_agent_goes_around():
+def test_geometric_nav_feels_its_way_past_barrels_the_affordance_and_depth_agents_see():
     world = build_room(10, 5, start=(1.0, 2.0, 0.0), goal=(9.0, 2.0), barrels=[(5.0, y) for y in (0.4, 1.1, 1.8, 2.5, 3.2)])
     reached, _, bumps = drive(world, "nav")
-    assert not reached and bumps >= 10  # barrels are below the centre scanline
-    reached, _, bumps = drive(world, "nav+affordance")
-    assert reached and bumps <= 2
+    # Barrels are below the centre scanline: it finds them by bumping, and never bumps the same one twice.
+    assert reached and len(bumps) >= 1
+    nearest = [int(np.argmin(np.hypot(*(world.barrels - np.asarray(b)).T))) for b in bumps]
+    assert len(nearest) == len(set(nearest))
+    for name in ("nav+affordance", "nav-depth"):
+        reached, _, bumps = drive(world, name)
+        assert reached and len(bumps) <= 1
 
 
 @pytest.fixture(scope="module")

@@ -128,14 +128,14 @@ def test_explorer_picks_the_nearest_reachable_frontier_and_replaces_an_unreachab
     explorer = FrontierExplorer(FrontierConfig(min_goal_distance=0.5), PlannerConfig())
     start = (1.5, 4.0)
     plan = explorer.plan(gmap, start)
-    assert plan is not None and explorer.goal[1] < 10  # the left pocket
+    assert plan is not None and explorer.goal[0] < 1.25  # the left pocket (x [m]; col < 10)
     # Wall the left pocket in: its frontier is still there but unreachable, so the right one is chosen.
     gmap.occupancy[16:48, 0:20] = 1.0
     gmap.occupancy[18:46, 1:18] = 0.0
     gmap._cost = None
     explorer.reset()
     plan = explorer.plan(gmap, (3.5, 1.0))
-    assert plan is not None and explorer.goal[1] > 50
+    assert plan is not None and explorer.goal[0] > 6.25
     assert explorer.rejected  # the unreachable goal was blacklisted
 
 
@@ -148,7 +148,7 @@ def test_explorer_never_picks_a_goal_on_a_predicted_hazard():
     gmap.known[28:36, 58:62] = False  # far pocket on safe floor
     explorer = FrontierExplorer(FrontierConfig(min_goal_distance=0.5), PlannerConfig())
     assert explorer.plan(gmap, (1.5, 4.0)) is not None
-    assert explorer.goal[1] > 50
+    assert explorer.goal[0] > 6.25  # the far pocket (col > 50)
 
 
 @pytest.mark.parametrize("bad", [dict(inflation_radius=0.5, clearance_radius=0.2), dict(escape_cost=0.5)])

@@ -93,14 +93,13 @@ class FrontierExplorer:
         self.reset()
 
     def reset(self) -> None:
-        self.goal: tuple[int, int] | None = None  # (row, col) of the current goal
+        self.goal: tuple[float, float] | None = None  # world xy of the current goal [m] (the grid may grow)
         self.rejected: list[tuple[float, float]] = []  # world xy of goals given up on [m]
 
-    def reject_goal(self, grid_map: GlobalMap) -> None:
+    def reject_goal(self) -> None:
         """Give up on the current goal (the agent kept getting stuck): blacklist it, select anew next time."""
         if self.goal is not None:
-            x, y = grid_map.grid.to_world(np.asarray(self.goal))
-            self.rejected.append((float(x), float(y)))
+            self.rejected.append(self.goal)
         self.goal = None
 
     def plan(self, grid_map: GlobalMap, position: tuple[float, float]) -> Plan | None:
@@ -113,20 +112,20 @@ class FrontierExplorer:
         start = tuple(int(v) for v in grid.to_cell(np.asarray(position)))
         here = np.asarray(position, dtype=np.float64)
         if self.goal is not None:
-            goal_xy = grid.to_world(np.asarray(self.goal))
-            if np.hypot(*(goal_xy - here)) <= self.config.arrival_radius or not self._still_frontier(frontiers, grid_map):
+            goal = tuple(int(v) for v in grid.to_cell(np.asarray(self.goal)))
+            if np.hypot(*(np.asarray(self.goal) - here)) <= self.config.arrival_radius or not self._still_frontier(frontiers, grid_map, goal):
                 self.goal = None
             else:
-                plan = plan_path(cost, start, self.goal, grid.cell_size, self.planner, inflated)
+                plan = plan_path(cost, start, goal, grid.cell_size, self.planner, inflated)
                 if plan is not None:
                     return plan
-                self.reject_goal(grid_map)
+                self.reject_goal()
         return self._select(frontiers, grid_map, cost, inflated, start, here)
 
-    def _still_frontier(self, frontiers: Frontiers, grid_map: GlobalMap) -> bool:
-        """Whether frontier cells remain within arrival_radius of the goal (else it was observed from afar)."""
+    def _still_frontier(self, frontiers: Frontiers, grid_map: GlobalMap, goal: tuple[int, int]) -> bool:
+        """Whether frontier cells remain within arrival_radius of the goal cell (else it was observed from afar)."""
         r = int(np.ceil(self.config.arrival_radius / grid_map.grid.cell_size))
-        g0, g1 = self.goal
+        g0, g1 = goal
         return bool(frontiers.mask[max(g0 - r, 0) : g0 + r + 1, max(g1 - r, 0) : g1 + r + 1].any())
 
     def _select(
@@ -153,7 +152,7 @@ class FrontierExplorer:
             goal = (int(frontiers.goals[i, 0]), int(frontiers.goals[i, 1]))
             plan = plan_path(cost, start, goal, grid.cell_size, self.planner, inflated)
             if plan is not None:
-                self.goal = goal
+                self.goal = (float(xy[i, 0]), float(xy[i, 1]))
                 return plan
             self.rejected.append((float(xy[i, 0]), float(xy[i, 1])))
         return None

@@ -13,8 +13,10 @@ Every map here is a raster of square cells aligned with the odometry frame
   the pixels of things lower than the camera (what the scanline cannot see).
 - :func:`fuse_cost`: scanline obstacles are impassable (``inf``), every other
   observed cell costs ``1 + hazard_cost * P ** hazard_power``.
+- :func:`depth_obstacles`: the stronger geometric baseline's obstacles, every
+  pixel between the floor and the body's height (``obstacles_from="depth"``).
 - :class:`GlobalMap` (G): the egocentric maps are accumulated at the *estimated*
-  pose, as an exponential running average per cell.
+  pose, as an exponential running average per cell; the grid grows as needed.
 
 "Egocentric" maps are centred on the agent but axis-aligned with the global map,
 so accumulating them is an array slice, not a resampling that would blur
@@ -25,11 +27,13 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world, world_to_camera
+
+from .layers import LayerConfig, add_layers, mark_moving
 
 
 @dataclass(frozen=True)
@@ -37,7 +41,10 @@ class MapConfig:
     """Geometry and fusion of the maps."""
 
     cell_size: float = 0.125  # side of one cell [m]: half the body radius of the agents we build for
-    size_cells: int = 768  # side of the global map [cells] (96 m at 0.125 m: any 80 m map from any start)
+    size_cells: int = 768  # side of the global map at reset [cells] (96 m at 0.125 m); it grows as the agent goes
+    grow_cells: int = 128  # the map grows by at least this many cells on a side the agent's view would leave [cells]
+    obstacles_from: str = "scanline"  # "scanline" (M^G of the paper) or "depth": every pixel between floor and body_height
+    body_height: float = 0.6  # "depth" obstacles: pixels below this height above the floor block the body [m]
     max_range: float = 10.0  # scanline readings are trusted up to this range [m]; farther ones mark free space only
     semantic_range: float = 6.0  # pixels farther than this are not projected [m]: a floor row covers ~0.9 m there
     floor_tolerance: float = 0.1  # a lifted pixel with |z| below this is on the floor [m]
@@ -47,13 +54,18 @@ class MapConfig:
     hazard_power: float = 2.0  # cost grows as P ** power: confident hazards cost much, model noise little
     hazard_margin: float = 0.25  # hazard cost is spread this far around each cell [m] (the body's extent)
     unknown_cost: float = 1.0  # cost of an unobserved cell: optimistic, so paths may cross unknown space
+    layers: LayerConfig = field(default_factory=LayerConfig)  # bumper, damage and moving-thing layers
 
     def __post_init__(self) -> None:
         problems = []
         if self.cell_size <= 0:
             problems.append(f"cell_size must be > 0, got {self.cell_size}")
-        if self.size_cells < 16:
-            problems.append(f"size_cells must be >= 16, got {self.size_cells}")
+        if self.size_cells < 16 or self.grow_cells < 1:
+            problems.append(f"size_cells must be >= 16 and grow_cells >= 1, got {self.size_cells}, {self.grow_cells}")
+        if self.obstacles_from not in ("scanline", "depth"):
+            problems.append(f"obstacles_from must be 'scanline' or 'depth', got {self.obstacles_from!r}")
+        if self.body_height <= self.floor_tolerance:
+            problems.append(f"body_height must be above floor_tolerance, got {self.body_height}")
         if not 0 < self.semantic_range <= self.max_range:
             problems.append(f"semantic_range must be in (0, max_range], got {self.semantic_range}")
         if not 0 < self.update_rate <= 1:
@@ -172,6 +184,33 @@ def geometric_map(
     return row0, col0, free.astype(bool) & ~obstacle, obstacle
 
 
+def depth_obstacles(
+    depth: np.ndarray,
+    pose: tuple[float, float, float],
+    camera: PinholeCamera,
+    grid: GridGeometry,
+    config: MapConfig,
+    window: tuple[int, int, int, int],
+) -> np.ndarray:
+    """(h, w) bool of ``window``: cells holding a pixel between the floor and ``body_height``, within ``max_range``.
+
+    The height filter of a depth-camera costmap (a ROS voxel or STVL layer in 2D):
+    everything the body would hit is an obstacle, whether the centre scanline
+    sees it or not (barrels, ledges); floor is not (lava is floor: only semantics
+    can tell it apart).
+    """
+    depth = np.nan_to_num(depth.astype(np.float64), nan=0.0, posinf=0.0)
+    points = camera_to_world(camera.lift_image(depth), pose, camera.mount_height)  # (H, W, 3)
+    rng = np.hypot(points[..., 0] - pose[0], points[..., 1] - pose[1])
+    low = (depth > 0) & (rng < config.max_range) & (points[..., 2] > config.floor_tolerance) & (points[..., 2] < config.body_height)
+    row0, col0, row1, col1 = window
+    out = np.zeros((row1 - row0, col1 - col0), dtype=bool)
+    cells = grid.to_cell(points[low][:, :2]) - np.array([row0, col0])
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < out.shape[0]) & (cells[:, 1] >= 0) & (cells[:, 1] < out.shape[1])
+    out[cells[inside, 0], cells[inside, 1]] = True
+    return out
+
+
 def semantic_map(
     depth: np.ndarray,
     p_nonnav: np.ndarray,
@@ -254,6 +293,10 @@ def egocentric_maps(
     if depth.shape != (camera.height, camera.width):
         raise ValueError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, camera is {camera.resolution}")
     row0, col0, free, obstacle = geometric_map(depth, pose, camera, grid, config)
+    if config.obstacles_from == "depth":
+        window = (row0, col0, row0 + free.shape[0], col0 + free.shape[1])
+        obstacle = obstacle | depth_obstacles(depth, pose, camera, grid, config, window)
+        free = free & ~obstacle
     hazard = None
     if p_nonnav is not None:
         srow0, scol0, local = semantic_map(depth, p_nonnav, pose, camera, grid, config)
@@ -312,26 +355,72 @@ class GlobalMap:
     the newest observation; the first observation sets the value): the scanline
     occupancy (0 free .. 1 obstacle) and the semantic P(non-navigable). Averaging
     steadies the map against depth and odometry noise and lets a place a monster
-    has left become free again.
+    has left become free again. It also carries the event layers of
+    :mod:`~l2m.pipeline.nav.layers`: where the body bumped into something, where
+    it was hurt, and where something that moves was seen.
+
+    The grid starts ``size_cells`` wide and grows by chunks of at least
+    ``grow_cells`` on any side the current view would leave, so every map is
+    covered from any start without knowing its size. A cell keeps its world
+    position when the grid grows; ``grid`` (origin and shape) changes, so hold
+    positions in metres across steps, not cell indices.
     """
+
+    # Every per-cell array and its value where nothing was observed yet.
+    LAYERS = {
+        "occupancy": np.float32(0.0),
+        "known": False,  # seen by the scanline at least once
+        "hazard": np.float32(0.0),
+        "hazard_known": False,  # seen by the semantic map at least once
+        "hit_n": np.float32(0.0),  # scan points registered here by the scan matcher (never carved free) ...
+        "hit_x": np.float32(0.0),  # ... and the sums of their x and y [m]: the mean point is the surface, finer than a cell
+        "hit_y": np.float32(0.0),
+        "bumped": False,  # the body was stopped here by something the sensors did not show: lethal
+        "hurt_step": np.float32(-1e9),  # the last step damage was taken here
+        "moving_step": np.float32(-1e9),  # the last step something that moves was seen here
+    }
 
     def __init__(self, config: MapConfig, centre: tuple[float, float]) -> None:
         self.config = config
         self.grid = GridGeometry.centred(centre, config)
-        shape = self.grid.shape
-        self.occupancy = np.zeros(shape, dtype=np.float32)
-        self.known = np.zeros(shape, dtype=bool)  # seen by the scanline at least once
-        self.hazard = np.zeros(shape, dtype=np.float32)
-        self.hazard_known = np.zeros(shape, dtype=bool)  # seen by the semantic map at least once
+        for name, fill in self.LAYERS.items():
+            setattr(self, name, np.full(self.grid.shape, fill, dtype=np.asarray(fill).dtype))
+        self.step = 0  # integrations so far: the clock of the decaying layers [steps]
         self._cost: np.ndarray | None = None
+
+    def cover(self, xy: tuple[float, float], radius: float) -> None:
+        """Grow the grid (by whole chunks) until the cells within ``radius`` [m] of ``xy`` [m] lie inside it."""
+        r, c = self.grid.to_cell(np.asarray(xy))
+        half = int(math.ceil(radius / self.grid.cell_size)) + 1
+        rows, cols = self.grid.shape
+        chunk = self.config.grow_cells
+
+        def grow(short: int) -> int:
+            return 0 if short <= 0 else int(math.ceil(short / chunk)) * chunk
+
+        top, left = grow(half - r), grow(half - c)
+        bottom, right = grow(r + half + 1 - rows), grow(c + half + 1 - cols)
+        if not (top or left or bottom or right):
+            return
+        for name, fill in self.LAYERS.items():
+            old = getattr(self, name)
+            new = np.full((rows + top + bottom, cols + left + right), fill, dtype=old.dtype)
+            new[top : top + rows, left : left + cols] = old
+            setattr(self, name, new)
+        x0, y0 = self.grid.origin
+        size = self.grid.cell_size
+        self.grid = GridGeometry((x0 - left * size, y0 - top * size), size, (rows + top + bottom, cols + left + right))
+        self._cost = None
 
     def update(self, ego: EgoMap) -> None:
         """Blend one step's egocentric maps into G."""
         win = ego.window
+        mark_moving(self, ego)
         rate = self.config.update_rate
         _blend(self.occupancy[win], self.known[win], ego.obstacle.astype(np.float32), ego.free | ego.obstacle, rate)
         if ego.hazard is not None:
             _blend(self.hazard[win], self.hazard_known[win], ego.hazard, ~np.isnan(ego.hazard), rate)
+        self.step += 1
         self._cost = None
 
     def integrate(
@@ -342,9 +431,19 @@ class GlobalMap:
         p_nonnav: np.ndarray | None = None,
     ) -> EgoMap:
         """Build this frame's egocentric maps at ``pose`` (the estimated one), blend them in, return them."""
+        self.cover(pose[:2], self.config.max_range)
         ego = egocentric_maps(depth, pose, camera, self.grid, self.config, p_nonnav)
         self.update(ego)
         return ego
+
+    def add_hits(self, xy: np.ndarray) -> None:
+        """Register scan hits (N, 2) world xy [m] in the cells they fall in (the scan matcher's reference)."""
+        cells = self.grid.to_cell(xy)
+        inside = self.grid.contains(cells)
+        r, c = cells[inside, 0], cells[inside, 1]
+        np.add.at(self.hit_n, (r, c), 1.0)
+        np.add.at(self.hit_x, (r, c), xy[inside, 0])
+        np.add.at(self.hit_y, (r, c), xy[inside, 1])
 
     def obstacles(self) -> np.ndarray:
         """(rows, cols) bool: cells whose averaged scanline occupancy makes them obstacles."""
@@ -354,10 +453,15 @@ class GlobalMap:
         """(rows, cols) bool: cells the scanline has seen and that are not obstacles."""
         return self.known & (self.occupancy < self.config.obstacle_threshold)
 
+    def changed(self) -> None:
+        """Drop the cached cost map (after a layer was marked outside :meth:`update`)."""
+        self._cost = None
+
     def cost_map(self) -> np.ndarray:
-        """The fused float32 cost map (``inf`` = obstacle), not inflated; cached until the next update."""
+        """The fused float32 cost map (``inf`` = obstacle) with the event layers, not inflated; cached until the next update."""
         if self._cost is None:
-            self._cost = fuse_cost(self.occupancy, self.known, self.hazard, self.hazard_known, self.config)
+            cost = fuse_cost(self.occupancy, self.known, self.hazard, self.hazard_known, self.config)
+            self._cost = add_layers(cost, self)
         return self._cost
 
     def explored_area(self) -> float:

@@ -145,6 +145,43 @@ def plan_path(
             weights[win] = saved
 
 
+def plan_toward(
+    cost: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    cell_size: float,
+    config: PlannerConfig = PlannerConfig(),
+    inflated: np.ndarray | None = None,
+) -> Plan | None:
+    """A* to ``goal``, or, when the goal cell is blocked or cut off, to the reachable cell nearest to it.
+
+    A robot sent to a goal inside an obstacle (or behind one it cannot pass)
+    should get as close as it safely can, not drive at it blindly. Reachable
+    cells are found by a flood fill over the inflated map from the start (with
+    the start's surroundings opened, as :func:`plan_path` does); ``None`` only
+    when the start itself is outside the grid or sealed in.
+    """
+    weights = inflate(cost, cell_size, config) if inflated is None else inflated
+    plan = plan_path(cost, start, goal, cell_size, config, weights)
+    if plan is not None:
+        return plan
+    shape = cost.shape
+    if not (0 <= start[0] < shape[0] and 0 <= start[1] < shape[1]):
+        return None
+    win, saved = _open_around(weights, cost, start, config.inflation_radius / cell_size, config.escape_cost)
+    try:
+        passable = np.isfinite(weights).astype(np.uint8)
+    finally:
+        weights[win] = saved
+    passable[start] = 1
+    mask = np.zeros((shape[0] + 2, shape[1] + 2), np.uint8)
+    cv2.floodFill(passable, mask, (int(start[1]), int(start[0])), 2, 0, 0, 8)
+    rows, cols = np.nonzero(passable == 2)
+    nearest = int(np.argmin((rows - goal[0]) ** 2 + (cols - goal[1]) ** 2))
+    target = (int(rows[nearest]), int(cols[nearest]))
+    return plan_path(cost, start, target, cell_size, config, weights)
+
+
 def _line_cost(weights: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Segments from cell ``a`` (2,) to each cell of ``b`` (K, 2): (largest weight on each, cost of each).
 

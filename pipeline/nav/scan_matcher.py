@@ -1,0 +1,242 @@
+"""Correlative scan matching (Olson 2009): correct the pose estimate against the global map every step.
+
+Dead reckoning drifts (2 % noise on every step's distance and rotation is about
+1 m after a 30 m path with 150 turns), and a drifted agent believes it has
+arrived where it has not. Each step, before the frame is added to the map, the
+centre depth scanline's hits are correlated with a likelihood field of the
+surfaces registered so far (Gaussian in the distance to the nearest one, the
+"lookup table" of Olson's correlative matcher, as in Hector SLAM and
+Cartographer's local matcher) over a window of poses around the odometry
+prediction:
+
+1. coarse: every ``coarse_xy`` x ``coarse_theta_deg`` pose in the window;
+2. fine: around the best coarse pose, every ``fine_xy`` x ``fine_theta_deg``.
+
+The score of a pose is the mean likelihood of its scan points, less a weak
+Gaussian prior on the distance from the prediction that breaks ties along
+featureless walls. The estimate moves only when the scan overlaps the map well
+enough (``min_score``) and enough points are in range (``min_points``), and then
+by the match's correction weighed against the estimate's variance (a diagonal
+Kalman update: the variance grows with every odometry step, :meth:`ScanMatcher.predict`,
+and shrinks with every match; odometry is precise over a step and drifts over
+many, the match is unbiased but noisy); otherwise odometry stands. After the correction the agent registers the scan's
+hits at the corrected pose (:meth:`ScanMatcher.register`): the surface points
+are kept per cell as a mean, so the reference is finer than the grid. Only hits that land, at the prediction, on cells the map has
+observed are matched: a wall seen for the first time has no counterpart yet,
+and would pull the scan along itself toward the part already mapped. Points on monsters simply score
+low: the field is bounded, so outliers cannot drag the pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from l2m.sim.camera import PinholeCamera, camera_to_world
+
+from .mapping import GlobalMap, centre_rows
+
+Pose = tuple[float, float, float]  # x, y [m], theta [rad]
+
+
+@dataclass(frozen=True)
+class ScanMatcherConfig:
+    """Search window, resolution and acceptance of the matcher."""
+
+    # One step's odometry error is small (2 % of a 0.25 m forward, of a 15 degree turn): a small window
+    # corrects drift as it accrues and cannot jump to a wrong match far away.
+    search_xy: float = 0.0625  # half-width of the translation window around the prediction [m]
+    search_theta_deg: float = 1.0  # half-width of the rotation window [deg]
+    coarse_xy: float = 0.03125  # translation step of the coarse search [m]
+    coarse_theta_deg: float = 0.25  # rotation step of the coarse search [deg]
+    fine_xy: float = 0.015625  # translation step of the fine search, over +- one coarse step [m]
+    fine_theta_deg: float = 0.125  # rotation step of the fine search [deg]
+    sigma: float = 0.08  # width of the likelihood around each registered surface point [m] (depth noise at 4 m)
+    max_range: float = 6.0  # scan hits farther than this are not matched [m] (depth noise grows with range)
+    scan_rows: int = 9  # each column's range is the median of the centre row and the rows above it, this many
+    min_points: int = 12  # fewer hits in range: keep the odometry prediction
+    min_score: float = 0.35  # the best pose's mean likelihood must reach this to be believed
+    # The estimate and the match are fused by their variances (a Kalman update, diagonal): the estimate's
+    # variance grows with the odometry's noise per step, the match's is fixed.
+    odometry_noise: float = 0.02  # std of the odometry's error per metre moved and per radian turned (its datasheet)
+    match_xy: float = 0.05  # std of one match's translation [m]
+    match_theta_deg: float = 0.5  # std of one match's rotation [deg]
+    prior_xy: float = 0.2  # std of the prior on the translation correction [m]
+    prior_theta_deg: float = 2.0  # std of the prior on the rotation correction [deg]
+    prior_weight: float = 0.02  # weight of the prior against the mean likelihood (in [0, 1])
+
+    def __post_init__(self) -> None:
+        steps = (self.coarse_xy, self.coarse_theta_deg, self.fine_xy, self.fine_theta_deg, self.sigma, self.prior_xy, self.prior_theta_deg)
+        if min(steps) <= 0 or self.search_xy < 0 or self.search_theta_deg < 0 or self.max_range <= 0:
+            raise ValueError("invalid ScanMatcherConfig: steps, sigma, priors and max_range must be > 0, windows >= 0")
+        if min(self.odometry_noise, self.match_xy, self.match_theta_deg) <= 0:
+            raise ValueError("invalid ScanMatcherConfig: odometry_noise, match_xy and match_theta_deg must be > 0")
+        if self.scan_rows < 1 or self.min_points < 3 or not 0 <= self.min_score <= 1 or self.prior_weight < 0:
+            raise ValueError("invalid ScanMatcherConfig: min_points >= 3, min_score in [0, 1], prior_weight >= 0")
+
+
+def scan_points(depth: np.ndarray, camera: PinholeCamera, max_range: float, rows: int = 1) -> np.ndarray:
+    """(N, 2) the scan's hits closer than ``max_range``, in the body frame (x forward, y left) [m].
+
+    Each column's horizontal range is the median over the centre row(s) and the
+    ``rows - 1`` rows above them: above the axis only tall things (walls,
+    pillars, monsters) are seen, at the same horizontal range in every row, so
+    the median cuts the depth noise without mixing in low obstacles or floor.
+    """
+    top = max(centre_rows(camera)[0] - (rows - 1), 0)
+    band = np.nan_to_num(depth[top : centre_rows(camera)[-1] + 1].astype(np.float64), nan=0.0, posinf=0.0)
+    band = np.where(band > 0, band, np.nan)
+    with np.errstate(all="ignore"):
+        scan = np.nan_to_num(np.nanmedian(band, axis=0), nan=0.0) if np.isfinite(band).any() else np.zeros(camera.width)
+    u = np.arange(camera.width) + 0.5
+    hit = (scan > 0) & (scan < max_range)
+    points = camera_to_world(camera.lift(u[hit], np.full(int(hit.sum()), camera.cy), scan[hit]), (0.0, 0.0, 0.0), camera.mount_height)
+    return points[:, :2]
+
+
+class ScanMatcher:
+    """Matches one scanline against a :class:`GlobalMap`; stateless between steps but for the last result."""
+
+    def __init__(self, config: ScanMatcherConfig = ScanMatcherConfig(), variance: tuple[float, float] = (0.0, 0.0)) -> None:
+        self.config = config
+        self.variance = variance  # of the estimate: translation (per axis) [m²], rotation [rad²]
+        self.last_score: float | None = None  # mean likelihood of the last accepted or rejected match
+        self.last_correction: Pose = (0.0, 0.0, 0.0)  # what the last call moved the estimate by [m, m, rad]
+
+    def predict(self, distance: float, rotation: float) -> None:
+        """Grow the estimate's variance by one odometry step: ``distance`` [m] moved, ``rotation`` [rad] turned."""
+        var_xy, var_th = self.variance
+        k = self.config.odometry_noise
+        self.variance = (var_xy + (k * distance) ** 2 + distance**2 * var_th, var_th + (k * rotation) ** 2)
+
+    def correct(self, depth: np.ndarray, camera: PinholeCamera, gmap: GlobalMap, prediction: Pose) -> Pose:
+        """The corrected pose: the best match near ``prediction`` (the odometry estimate) fused with it by their
+        variances, or ``prediction`` itself when the scan does not match the map."""
+        cfg = self.config
+        self.last_score, self.last_correction = None, (0.0, 0.0, 0.0)
+        points = scan_points(depth, camera, cfg.max_range, cfg.scan_rows)
+        if len(points) < cfg.min_points:
+            return prediction
+        field = _likelihood_field(gmap, prediction[:2], cfg.max_range + cfg.search_xy + 1.0, cfg.sigma)
+        if field is None:
+            return prediction
+        # Only hits on what the map has seen carry information: a wall seen for the first time would
+        # otherwise pull the scan along itself toward the part already mapped.
+        points = points[_seen(gmap, _to_world(points, prediction))]
+        if len(points) < cfg.min_points:
+            return prediction
+        coarse = _search(points, field, prediction, (0.0, 0.0, 0.0), cfg.search_xy, cfg.coarse_xy, cfg.search_theta_deg, cfg.coarse_theta_deg, cfg)
+        fine = _search(points, field, prediction, coarse[1], cfg.coarse_xy, cfg.fine_xy, cfg.coarse_theta_deg, cfg.fine_theta_deg, cfg)
+        score, (dx, dy, dth) = fine
+        self.last_score = score
+        if score < cfg.min_score:
+            return prediction
+        # Kalman update: odometry is precise over one step and drifts over many; the match is unbiased but
+        # noisy. Weighing them by variance removes drift without feeding the match's noise into the estimate.
+        var_xy, var_th = self.variance
+        r_xy, r_th = cfg.match_xy**2, math.radians(cfg.match_theta_deg) ** 2
+        k_xy, k_th = var_xy / (var_xy + r_xy), var_th / (var_th + r_th)
+        self.variance = ((1.0 - k_xy) * var_xy, (1.0 - k_th) * var_th)
+        dx, dy, dth = k_xy * dx, k_xy * dy, k_th * dth
+        self.last_correction = (dx, dy, dth)
+        return (prediction[0] + dx, prediction[1] + dy, math.remainder(prediction[2] + dth, math.tau))
+
+    def register(self, depth: np.ndarray, camera: PinholeCamera, gmap: GlobalMap, pose: Pose) -> None:
+        """Add this frame's scan hits, seen from ``pose`` (the corrected estimate), to the map's reference."""
+        gmap.add_hits(_to_world(scan_points(depth, camera, self.config.max_range, self.config.scan_rows), pose))
+
+
+@dataclass(frozen=True)
+class _Field:
+    """For each cell of a window of the map, the mean point (x, y) [m] of the nearest cell holding scan hits."""
+
+    nearest: np.ndarray  # (h, w, 2) float64
+    row0: int
+    col0: int
+    origin: tuple[float, float]  # world xy of the map's cell (0, 0) corner [m]
+    cell_size: float
+    sigma: float
+
+
+def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: float, sigma: float) -> _Field | None:
+    """The nearest registered surface point of every cell in a window (None with fewer than 3 hit cells there).
+
+    Scan points registered at their matched poses, not the averaged occupancy:
+    rays grazing a wall carve free space through the wall cells they cross,
+    which would leave the wall full of holes; and a cell's mean point locates
+    the surface to a fraction of a cell, which a cell centre cannot.
+    """
+    r0, c0, r1, c1 = gmap.grid.window(centre, radius)
+    win = (slice(r0, r1), slice(c0, c1))
+    count = gmap.hit_n[win]
+    hit = count > 0
+    if hit.sum() < 3:
+        return None
+    _, labels = cv2.distanceTransformWithLabels((~hit).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    rows, cols = np.nonzero(hit)  # label k (1-based) is the k-th zero pixel in row-major order
+    n = count[rows, cols].astype(np.float64)
+    mean = np.stack([gmap.hit_x[win][rows, cols] / n, gmap.hit_y[win][rows, cols] / n], axis=1)
+    return _Field(mean[labels - 1], r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+
+
+def _lookup(field: _Field, xy: np.ndarray) -> np.ndarray:
+    """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface point; 0 outside."""
+    col = np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
+    row = np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
+    h, w = field.nearest.shape[:2]
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    near = field.nearest[np.where(inside, row, 0), np.where(inside, col, 0)]
+    d2 = ((xy - near) ** 2).sum(axis=-1)
+    return np.where(inside, np.exp(-0.5 * d2 / field.sigma**2), 0.0)
+
+
+def _to_world(points: np.ndarray, pose: Pose) -> np.ndarray:
+    """Body-frame points (N, 2) seen from ``pose``, in world xy (N, 2) [m]."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.stack([pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]], axis=1)
+
+
+def _seen(gmap: GlobalMap, xy: np.ndarray) -> np.ndarray:
+    """(N,) bool: the world points lie in a cell the map has observed."""
+    cells = gmap.grid.to_cell(xy)
+    inside = gmap.grid.contains(cells)
+    cells = np.clip(cells, 0, np.asarray(gmap.grid.shape) - 1)
+    return inside & gmap.known[cells[:, 0], cells[:, 1]]
+
+
+def _score_at(points: np.ndarray, field: _Field, pose: Pose) -> float:
+    """Mean likelihood of body-frame ``points`` seen from ``pose``."""
+    return float(_lookup(field, _to_world(points, pose)).mean())
+
+
+def _search(
+    points: np.ndarray,
+    field: _Field,
+    prediction: Pose,
+    centre: tuple[float, float, float],
+    half_xy: float,
+    step_xy: float,
+    half_theta_deg: float,
+    step_theta_deg: float,
+    cfg: ScanMatcherConfig,
+) -> tuple[float, tuple[float, float, float]]:
+    """The best (score, correction) over a grid of corrections around ``centre`` (a correction to ``prediction``)."""
+    n_xy = int(round(half_xy / step_xy))
+    n_th = int(round(half_theta_deg / step_theta_deg))
+    offsets = np.arange(-n_xy, n_xy + 1) * step_xy
+    dx, dy = (v.ravel() for v in np.meshgrid(centre[0] + offsets, centre[1] + offsets, indexing="ij"))  # (K,)
+    dth = centre[2] + np.radians(np.arange(-n_th, n_th + 1) * step_theta_deg)  # (T,)
+    th = prediction[2] + dth
+    c, s = np.cos(th), np.sin(th)
+    # Body-frame points rotated by each heading: (T, N, 2); then shifted by each translation: (T, K, N, 2).
+    rotated = np.stack([c[:, None] * points[None, :, 0] - s[:, None] * points[None, :, 1], s[:, None] * points[None, :, 0] + c[:, None] * points[None, :, 1]], axis=-1)
+    base = np.array(prediction[:2])
+    shifts = np.stack([dx, dy], axis=1) + base  # (K, 2)
+    world = rotated[:, None, :, :] + shifts[None, :, None, :]
+    score = _lookup(field, world).mean(axis=2)  # (T, K)
+    prior = 0.5 * ((dx**2 + dy**2)[None, :] / cfg.prior_xy**2 + (np.degrees(dth) ** 2)[:, None] / cfg.prior_theta_deg**2)
+    objective = score - cfg.prior_weight * prior
+    t, k = np.unravel_index(int(np.argmax(objective)), objective.shape)
+    return float(score[t, k]), (float(dx[k]), float(dy[k]), float(dth[t]))

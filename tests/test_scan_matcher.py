@@ -1,0 +1,56 @@
+"""The correlative scan matcher on a static room: it recovers a large pose error and keeps a drifting estimate close."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from l2m.pipeline.evaluate import relative_goal
+from l2m.pipeline.nav.agents import AgentConfig, make_agent
+from l2m.pipeline.nav.mapping import GlobalMap, MapConfig
+from l2m.pipeline.nav.scan_matcher import ScanMatcher, ScanMatcherConfig
+from l2m.sim.env import Env
+from l2m.sim.rooms import build_room
+from l2m.sim.types import LEFT, EnvConfig
+
+# A room with structure in every direction: pillars and a wall stub (a featureless corridor constrains nothing along it).
+ROOM = dict(pillars=[(2.0, 1.0, 2.6, 1.6), (6.0, 4.0, 6.8, 4.6), (4.0, 0.0, 4.3, 2.0)], start=(1.5, 3.0, 0.0))
+
+
+def mapped_room(noise: float = 0.02):
+    """A static room, its map built from the true poses of a turn in place (as registered by the matcher), and the env."""
+    world = build_room(9, 6, **ROOM)
+    env = Env(world, EnvConfig(width=96, height=72, monsters=False, depth_noise=noise))
+    obs, info = env.reset(seed=0)
+    gmap = GlobalMap(MapConfig(), info.true_pose[:2])
+    matcher = ScanMatcher()
+    for _ in range(24):  # a full turn
+        gmap.integrate(obs.depth, info.true_pose, env.camera)
+        matcher.register(obs.depth, env.camera, gmap, info.true_pose)
+        obs, _, info = env.step(LEFT)
+    return env, gmap, obs, info
+
+
+@pytest.mark.parametrize("error", [(1.0, 0.0, 5.0), (-0.6, 0.8, -5.0), (0.0, -1.0, 5.0)])
+def test_a_1_m_5_degree_error_comes_back_under_0_2_m_and_1_degree(error):
+    env, gmap, obs, info = mapped_room()
+    x, y, th = info.true_pose
+    guess = (x + error[0], y + error[1], th + math.radians(error[2]))
+    # A relocalisation window (the per-step default is small): +-1.25 m, +-8 degrees; the full correction.
+    wide = ScanMatcher(ScanMatcherConfig(search_xy=1.25, coarse_xy=0.125, search_theta_deg=8.0, coarse_theta_deg=1.0,
+                                         fine_xy=0.03125, fine_theta_deg=0.25, prior_weight=0.0), variance=(1.0, 0.1))  # fmt: skip
+    pose = wide.correct(obs.depth, env.camera, gmap, guess)
+    polish = ScanMatcher(variance=(0.1, 0.01))  # the per-step window, three steps of standing still
+    for _ in range(3):
+        pose = polish.correct(obs.depth, env.camera, gmap, pose)
+    assert math.hypot(pose[0] - x, pose[1] - y) < 0.2
+    assert abs(math.degrees(math.remainder(pose[2] - th, math.tau))) < 1.0
+
+
+def test_a_good_estimate_stays_put_and_an_empty_map_changes_nothing():
+    env, gmap, obs, info = mapped_room()
+    pose = ScanMatcher().correct(obs.depth, env.camera, gmap, info.true_pose)
+    assert math.hypot(pose[0] - info.true_pose[0], pose[1] - info.true_pose[1]) < 0.05
+    empty = GlobalMap(MapConfig(), info.true_pose[:2])
+    assert ScanMatcher().correct(obs.depth, env.camera, empty, (1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
