@@ -5,7 +5,8 @@ A replay is a walk log written by :class:`ReplayWriter`, the collect stage's
 
 | topic | schema | content |
 |---|---|---|
-| ``/nav/costmap`` | foxglove.Grid | the agent's fused global cost map, cropped to what it has observed; one ``uint8`` field ``cost``: 0 unobserved, 1 free .. 254 dearest hazard, 255 obstacle |
+| ``/nav/costmap`` | foxglove.Grid | the agent's fused global cost map, cropped to what it has observed, at each re-plan; one ``uint8`` field ``cost``: 0 unobserved, 1 free .. 254 dearest hazard, 255 obstacle |
+| ``/nav/costmap_local`` | foxglove.Grid | the same cost map in a window around the agent, every logged step (what a re-plan reacts to, at a fraction of the bytes) |
 | ``/nav/path`` | foxglove.SceneUpdate | the current plan, a line strip on the floor |
 | ``/nav/goal`` | foxglove.SceneUpdate | the current goal, a disc on the floor |
 | ``/nav/affordance`` | foxglove.RawImage ``rgb8`` | the camera image tinted red by the predicted P(non-navigable) |
@@ -32,11 +33,12 @@ from .mcap.writer import ChunkedMcapWriter
 from .walk_log import WalkLogWriter
 
 COSTMAP = "/nav/costmap"
+COSTMAP_LOCAL = "/nav/costmap_local"
 PATH = "/nav/path"
 GOAL = "/nav/goal"
 AFFORDANCE = "/nav/affordance"
 
-NAV_TOPICS: dict[str, type] = {COSTMAP: Grid, PATH: SceneUpdate, GOAL: SceneUpdate, AFFORDANCE: RawImage}
+NAV_TOPICS: dict[str, type] = {COSTMAP: Grid, COSTMAP_LOCAL: Grid, PATH: SceneUpdate, GOAL: SceneUpdate, AFFORDANCE: RawImage}
 
 COST_UNKNOWN, COST_OBSTACLE = 0, 255  # the two reserved values of the uint8 cost field
 _PATH_RGBA = (1.0, 0.1, 0.9, 1.0)
@@ -63,16 +65,20 @@ def costmap_bytes(
     cell_size: float,
     max_cost: float,
     t_ns: int,
+    window: tuple[int, int, int, int] | None = None,
 ) -> bytes:
-    """A Grid of the cost map, cropped to the bounding box of ``known`` cells.
+    """A Grid of the cost map, cropped to the bounding box of ``known`` cells (or to ``window``).
 
     cost: (rows, cols) float32, ``inf`` = obstacle, rows along +y from ``origin``
     (the corner of cell (0, 0), world frame [m]); costs 1..``max_cost`` map to 1..254.
+    window: (row0, col0, row1, col1), half-open, non-empty, inside the grid.
     """
-    rows = np.flatnonzero(known.any(axis=1))
-    if rows.size == 0:
+    if window is not None:
+        rows, cols = np.arange(window[0], window[2]), np.arange(window[1], window[3])
+    elif not known.any():
         rows = cols = np.array([0])
     else:
+        rows = np.flatnonzero(known.any(axis=1))
         cols = np.flatnonzero(known.any(axis=0))
     win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
     c = cost[win]
@@ -153,16 +159,22 @@ class ReplayWriter(WalkLogWriter):
         goal_xy: tuple[float, float] | None,
         costmap: tuple[np.ndarray, np.ndarray, tuple[float, float], float, float] | None = None,
         affordance: tuple[np.ndarray, np.ndarray] | None = None,
+        local_window: tuple[int, int, int, int] | None = None,
+        full_costmap: bool = True,
     ) -> None:
         """Log the planner's state at the next frame's time.
 
         costmap: (cost, known, origin, cell_size, max_cost) as :func:`costmap_bytes` takes them, or None
         affordance: (rgb, P(non-navigable)) of the frame, or None
+        local_window: (row0, col0, row1, col1) of ``costmap`` to log on ``/nav/costmap_local``, or None
+        full_costmap: whether to log the whole (observed) ``costmap`` on ``/nav/costmap`` too
         """
         t = self.log_time_ns
         self._add(PATH, t, path_bytes(path_xy, t))
         self._add(GOAL, t, goal_bytes(goal_xy, t))
-        if costmap is not None:
+        if costmap is not None and local_window is not None:
+            self._add(COSTMAP_LOCAL, t, costmap_bytes(*costmap, t_ns=t, window=local_window))
+        if costmap is not None and full_costmap:
             self._add(COSTMAP, t, costmap_bytes(*costmap, t_ns=t))
         if affordance is not None:
             self._add(AFFORDANCE, t, affordance_bytes(*affordance, t_ns=t))

@@ -83,7 +83,8 @@ class EvalConfig:
     monsters: bool = True  # dynamic hazards on
     replays: bool = True  # write one MCAP replay per episode
     replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
-    costmap_every: int = 10  # steps between /nav/costmap messages in the replay
+    costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
+    costmap_window: float = 6.0  # side of the local cost map logged every step [m]
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
 
@@ -103,7 +104,7 @@ class EvalConfig:
             not n.startswith("nav") for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*, navigation agents nav*")
-        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every"):
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
         if problems:
@@ -288,7 +289,8 @@ def _episode(unit: Unit) -> dict[str, Any]:
 
 class _Recorder:
     """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map at most every ``costmap_every`` steps, the events in between."""
+    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at a re-plan at
+    most every ``costmap_every`` steps (and at the end), the events in between."""
 
     def __init__(self, writer: ReplayWriter, config: EvalConfig, goal: tuple | None, run: int) -> None:
         self.writer = writer
@@ -296,6 +298,7 @@ class _Recorder:
         self.writer.begin_walk(run, goal)
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
+        self._last_plan: object = None
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
         if step % self.config.replay_every == 0:
@@ -309,18 +312,22 @@ class _Recorder:
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
         self._pending.append(WalkEvent(step, kind))
-        self._last_costmap = -(10**9)
+        self._last_costmap, self._last_plan = -(10**9), object()  # the last frame carries the whole map
         self._write(step, obs, feedback, info, None, agent)
 
     def _write(self, step, obs, feedback, info, action, agent: MappingAgent) -> None:
-        costmap = None
-        if step - self._last_costmap >= self.config.costmap_every:
-            self._last_costmap = step
-            grid = agent.map.grid
-            max_cost = 1.0 + self.config.agent.map.hazard_cost
-            costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        grid = agent.map.grid
+        max_cost = 1.0 + self.config.agent.map.hazard_cost
+        costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        replanned = agent.path is not self._last_plan
+        full = replanned and step - self._last_costmap >= self.config.costmap_every
+        if full:
+            self._last_costmap, self._last_plan = step, agent.path
+        window = grid.window(agent.pose[:2], self.config.costmap_window / 2.0)
         affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
-        self.writer.write_nav(path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance)
+        self.writer.write_nav(
+            path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full
+        )
         self.writer.write_frame(step, obs, feedback, info, action, self._pending)
         self._pending = []
 
