@@ -9,7 +9,8 @@
   A* to the chosen goal) on a 512² map with a partly explored area.
 - ``exploration``: seconds for one ``--episode-steps`` episode on test map 1000
   (sim and render included; the episode runs its full length whatever the
-  damage) for ``frontier`` and ``frontier+affordance``. The affordance is the
+  damage) for ``frontier``, ``frontier+affordance`` and ``frontier-depth``, and
+  ``frontier+affordance`` with the scan matcher on. The affordance is the
   model given by ``--model``, or without one a stand-in that costs nothing, so
   the line then measures the stack alone. Target: <= 20 s per 2000 steps.
 
@@ -24,10 +25,11 @@ import json
 import time
 
 import numpy as np
-from l2m.pipeline.nav.agents import make_agent
+from l2m.pipeline.nav.agents import AgentConfig, make_agent
 from l2m.pipeline.nav.frontier import FrontierExplorer
 from l2m.pipeline.nav.mapping import GlobalMap, MapConfig
 from l2m.pipeline.nav.planning import PlannerConfig, inflate, plan_path
+from l2m.pipeline.nav.scan_matcher import ScanMatcherConfig
 
 CELL = 0.125
 
@@ -105,7 +107,7 @@ def bench_frontier(n: int = 512) -> dict:
     }
 
 
-def bench_episode(name: str, steps: int, model_path: str | None) -> dict:
+def bench_episode(name: str, steps: int, model_path: str | None, scan_matcher: bool = False) -> dict:
     from l2m.sim.env import Env
     from l2m.sim.mapgen import generate_map
 
@@ -118,7 +120,8 @@ def bench_episode(name: str, steps: int, model_path: str | None) -> dict:
             affordance = model_affordance(model_path)  # as evaluate runs it: batch norm fused, one torch thread
         else:
             affordance = lambda rgbd: np.zeros(rgbd.shape[:2], np.float32)  # noqa: E731
-    agent = make_agent(name, affordance=affordance, seed=0)
+    config = AgentConfig(scan_matcher=ScanMatcherConfig() if scan_matcher else None)
+    agent = make_agent(name, affordance=affordance, seed=0, config=config)
     obs, _ = env.reset(seed=0)
     agent.reset(env.camera, obs.odometry)
     feedback = None
@@ -131,6 +134,7 @@ def bench_episode(name: str, steps: int, model_path: str | None) -> dict:
         "what": "exploration_episode",
         "agent": name,
         "affordance": ("model" if model_path else "zero stand-in") if affordance else "none",
+        "scan_matcher": scan_matcher,
         "steps": steps,
         "s_per_episode": round(seconds, 2),
         "s_per_2000_steps": round(seconds * 2000 / steps, 2),
@@ -143,13 +147,16 @@ def main() -> None:
     parser.add_argument("--episode-steps", type=int, default=2000)
     parser.add_argument("--model", default=None, help="checkpoint for frontier+affordance (default: a zero stand-in)")
     parser.add_argument("--skip-episodes", action="store_true", help="only the A* and frontier lines")
+    parser.add_argument("--agents", default="frontier,frontier+affordance,frontier-depth", help="episode agents, comma-separated")
     args = parser.parse_args()
     for n in (256, 512):
         print(json.dumps(bench_astar(n)), flush=True)
     print(json.dumps(bench_frontier()), flush=True)
     if not args.skip_episodes:
-        for name in ("frontier", "frontier+affordance"):
+        for name in args.agents.split(","):
             print(json.dumps(bench_episode(name, args.episode_steps, args.model)), flush=True)
+        # The scan matcher is off by default (agents.AgentConfig); its cost is measured on the dearest agent.
+        print(json.dumps(bench_episode("frontier+affordance", args.episode_steps, args.model, scan_matcher=True)), flush=True)
 
 
 if __name__ == "__main__":

@@ -35,8 +35,18 @@ class DemoConfig:
     collect: CollectConfig = field(default_factory=lambda: CollectConfig(maps="0-23", walks_per_map=22, walks_per_file=22))
     label: LabelConfig = field(default_factory=LabelConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=4))  # always resumed: see demo()
+    # The protocol's navigation length (1000 steps); one run per map and no random / nav-replan1 agents,
+    # so the demo keeps to about 10 minutes (the full protocol: `cli.py evaluate` with its defaults).
     evaluate: EvalConfig = field(
-        default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
+        default_factory=lambda: EvalConfig(
+            maps="test",
+            runs=1,
+            exploration_agents=("frontier", "frontier+affordance", "frontier-depth"),
+            navigation_agents=("nav", "nav+affordance", "nav-depth"),
+            exploration_steps=500,
+            navigation_steps=1000,
+            segmentation_frames=20,
+        )
     )
     workers: int = 2  # processes for collect, label and evaluate
 

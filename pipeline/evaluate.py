@@ -69,11 +69,11 @@ class EvalConfig:
     maps: str = "test"  # map spec: test, train, A-B or A,B,C
     tasks: tuple[str, ...] = TASKS
     runs: int = 5  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
-    exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance")
+    exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance", "frontier-depth")
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
     coverage_every: int = 10  # steps between samples of the explored-area curve
-    navigation_agents: tuple[str, ...] = ("nav", "nav-replan1", "nav+affordance")
+    navigation_agents: tuple[str, ...] = ("nav", "nav-replan1", "nav+affordance", "nav-depth")
     navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
     success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
     navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
@@ -84,7 +84,7 @@ class EvalConfig:
     replays: bool = True  # write one MCAP replay per episode
     replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
     costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
-    costmap_window: float = 6.0  # side of the local cost map logged every step [m]
+    costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
 
