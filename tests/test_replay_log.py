@@ -39,8 +39,10 @@ def test_nav_messages_round_trip_and_the_walk_still_reads(tmp_path):
             log.write_nav(
                 path_xy=np.array([[1.0, 2.0], [3.0, 2.5], [5.0, 2.0]]),
                 goal_xy=(5.0, 2.0),
-                costmap=(cost, known, (-1.0, -2.0), 0.25, 41.0) if k == 0 else None,
+                costmap=(cost, known, (-1.0, -2.0), 0.25, 41.0),
                 affordance=(obs.rgb, np.full((24, 32), 0.5, np.float32)),
+                local_window=(4, 8, 8, 14),  # every step, a 4 x 6 cell window
+                full_costmap=k == 0,  # the whole map once
             )
             log.write_frame(k, obs, Feedback(0.0, False, 100.0), info, 0 if k < 2 else None)
     walks = list(read_walks(path))
@@ -50,7 +52,11 @@ def test_nav_messages_round_trip_and_the_walk_still_reads(tmp_path):
         for schema, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=list(N.NAV_TOPICS)):
             assert type(msg).DESCRIPTOR.full_name == schema.name
             seen.setdefault(channel.topic, []).append(msg)
-    assert {t: len(v) for t, v in seen.items()} == {N.COSTMAP: 1, N.PATH: 3, N.GOAL: 3, N.AFFORDANCE: 3}
+    assert {t: len(v) for t, v in seen.items()} == {N.COSTMAP: 1, N.COSTMAP_LOCAL: 3, N.PATH: 3, N.GOAL: 3, N.AFFORDANCE: 3}
+    local = seen[N.COSTMAP_LOCAL][0]
+    window = np.frombuffer(local.data, np.uint8).reshape(-1, local.column_count)
+    assert window.shape == (4, 6) and (local.pose.position.x, local.pose.position.y) == (-1.0 + 8 * 0.25, -2.0 + 4 * 0.25)
+    assert (window[1, :] == N.COST_OBSTACLE).all() and (window[0, :] == 1).all()  # row 5 is the wall
     grid = seen[N.COSTMAP][0]
     data = np.frombuffer(grid.data, np.uint8).reshape(-1, grid.column_count)
     assert data.shape == (14, 23)  # cropped to the observed cells
