@@ -46,7 +46,7 @@ from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
-from l2m.sim.world import GRID_RES, Floor
+from l2m.sim.world import GRID_RES, LAVA_DAMAGE, Floor
 
 from .executor import run_units
 from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
@@ -229,6 +229,7 @@ def _episode(unit: Unit) -> dict[str, Any]:
     scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
     steps = config.navigation_steps if navigation else config.exploration_steps
     damage, travelled, bumps, reached_at, damage_at_goal, curve = 0.0, 0.0, 0, None, None, []
+    damage_by_source = {"lava": 0.0, "monster": 0.0}  # the scorer's attribution, from ground truth
     feedback = Feedback(0.0, False, config.env.health)
     with contextlib.ExitStack() as stack:
         recorder = None
@@ -249,6 +250,10 @@ def _episode(unit: Unit) -> dict[str, Any]:
             travelled += math.hypot(info.true_pose[0] - prev[0], info.true_pose[1] - prev[1])
             damage += feedback.damage
             bumps += int(feedback.bump)
+            if feedback.damage > 0:
+                lava = LAVA_DAMAGE if "lava" in info.damage_source else 0.0
+                damage_by_source["lava"] += lava
+                damage_by_source["monster"] += feedback.damage - lava
             if recorder is not None:
                 recorder.events(step + 1, feedback)
             gx, gy = world.nav_goal
@@ -275,8 +280,17 @@ def _episode(unit: Unit) -> dict[str, Any]:
         "agent_map_area": round(agent.map.explored_area(), 3),
         "travelled": round(travelled, 3),
     }
+    x, y, _ = info.true_pose
+    result |= {
+        "damage_by_source": {k: round(v, 3) for k, v in damage_by_source.items()},
+        # What went wrong, for the failure accounting: where the agent thinks it is versus where it is.
+        "pose_error": round(math.hypot(agent.pose[0] - x, agent.pose[1] - y), 3),
+    }
     if navigation:
+        gx, gy = world.nav_goal
         result |= {
+            "final_distance": round(math.hypot(gx - x, gy - y), 3),
+            "believed_arrived": math.hypot(agent.goal[0] - agent.pose[0], agent.goal[1] - agent.pose[1]) <= config.agent.goal_tolerance,
             "reached": reached_at is not None,
             "reached_at": reached_at,
             "damage_at_goal": None if damage_at_goal is None else round(damage_at_goal, 3),

@@ -65,6 +65,20 @@ def test_success_against_every_damage_budget_and_spl():
     assert row["reached_any_damage_ci95"] == [round(v, 4) for v in stats.wilson_interval(3, 4)]
     low, high = row["spl_ci95"]
     assert 0.0 <= low <= row["spl"] <= high <= 1.0
+    assert row["failures"] == {"unknown": 2}  # hand-made results without the scorer's diagnostic fields
+
+
+def test_failures_are_put_down_to_their_cause():
+    base = nav("nav", 1000, False)
+    results = [
+        base | {"believed_arrived": True, "damage_by_source": {"lava": 0.0, "monster": 0.0}},
+        base | {"map_seed": 1001, "believed_arrived": False, "damage_by_source": {"lava": 0.0, "monster": 0.0}},
+        nav("nav", 1002, True, 120.0) | {"damage_by_source": {"lava": 100.0, "monster": 20.0}},
+        nav("nav", 1003, True, 140.0) | {"damage_by_source": {"lava": 20.0, "monster": 120.0}},
+        nav("nav", 1004, True, 10.0) | {"damage_by_source": {"lava": 0.0, "monster": 10.0}},
+    ]
+    row = aggregate(results, CONFIG)["navigation"]["all"]["nav"]
+    assert row["failures"] == {"damage:lava": 1, "damage:monster": 1, "drift": 1, "timeout": 1}
 
 
 def test_a_ratio_over_a_baseline_of_zero_is_null_with_no_interval():

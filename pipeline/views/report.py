@@ -7,8 +7,9 @@ Keys of the report (all numbers are plain JSON):
   the death rate, and the coverage curve (``steps``, ``mean``, ``min``, ``max``,
   ``ci95_low``, ``ci95_high``); split is ``dense``, ``sparse`` or ``all``.
 - ``navigation[split][agent]``: maps, trials, success rate and SPL at the
-  headline damage budget, mean damage, reached at any damage, and
-  ``success_vs_damage`` (budgets, rates, ``rate_ci95``).
+  headline damage budget, mean damage, reached at any damage,
+  ``success_vs_damage`` (budgets, rates, ``rate_ci95``) and ``failures`` (trials
+  per cause, :func:`failure_cause`).
 - ``segmentation[split]``: IoU, precision, recall of the non-navigable class, frames.
 - ``ratios[task][split]``: each affordance agent over its geometric twin
   (``ratios[task + "_vs_depth"]``: over the depth-image geometric agent); the
@@ -29,6 +30,7 @@ so the report is the same bytes for the same results.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +131,21 @@ def _spl(r: dict, budget: float) -> float:
     return _success(r, budget) * r["shortest_path"] / max(r["travelled"], r["shortest_path"], 1e-9)
 
 
+def failure_cause(r: dict, budget: float) -> str | None:
+    """Why a trial failed at ``budget``, from the scorer's fields: ``None`` for a success;
+    ``damage:lava`` / ``damage:monster`` (reached, but over budget; the larger source);
+    ``drift`` (never reached, but the agent believed it had arrived); ``timeout`` (still going);
+    ``unknown`` for results written before these fields existed."""
+    if _success(r, budget):
+        return None
+    if r["reached"]:
+        by = r.get("damage_by_source")
+        return "unknown" if by is None else ("damage:lava" if by["lava"] >= by["monster"] else "damage:monster")
+    if "believed_arrived" not in r:
+        return "unknown"
+    return "drift" if r["believed_arrived"] else "timeout"
+
+
 def _navigation(results: list[dict], config) -> dict:
     out: dict[str, dict] = {}
     budgets = list(config.damage_budgets)
@@ -153,6 +170,7 @@ def _navigation(results: list[dict], config) -> dict:
                 "damage_mean_ci95": _mean_ci(rs, lambda r: r["damage"], key + "/damage", 3),
                 "reached_any_damage": round(float(np.mean(reached)), 4),
                 "reached_any_damage_ci95": _rate_ci(reached),
+                "failures": dict(sorted(Counter(c for r in rs if (c := failure_cause(r, headline))).items())),
                 "success_vs_damage": {
                     "budgets": [b if math.isfinite(b) else "inf" for b in budgets],
                     "rate": [round(float(np.mean([_success(r, b) for r in rs])), 4) for b in budgets],
@@ -319,15 +337,16 @@ def write_markdown(report: dict[str, Any]) -> str:
     if any(report["navigation"].values()):
         lines += ["## Navigation", ""]
         lines += [
-            "| split | agent | maps | trials | success [95% CI] | SPL [95% CI] | damage [95% CI] | reached (any damage) [95% CI] | ratio to twin [95% CI], p | ratio to depth agent [95% CI], p |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| split | agent | maps | trials | success [95% CI] | SPL [95% CI] | damage [95% CI] | reached (any damage) [95% CI] | ratio to twin [95% CI], p | ratio to depth agent [95% CI], p | failures |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for split, agents in report["navigation"].items():
             for agent, row in agents.items():
                 lines.append(
                     f"| {split} | {agent} | {row['maps']} | {row['trials']} | {_with_ci(row, 'success_rate')} | {_with_ci(row, 'spl')} | "
                     f"{_with_ci(row, 'damage_mean', 1)} | {_with_ci(row, 'reached_any_damage')} | "
-                    f"{_ratio_cell(ratios['navigation'], split, agent)} | {_ratio_cell(ratios['navigation_vs_depth'], split, agent)} |"
+                    f"{_ratio_cell(ratios['navigation'], split, agent)} | {_ratio_cell(ratios['navigation_vs_depth'], split, agent)} | "
+                    f"{', '.join(f'{k} {v}' for k, v in row['failures'].items())} |"
                 )
         lines += ["", "![success vs damage](success_vs_damage.png)", ""]
     if report["segmentation"]:
