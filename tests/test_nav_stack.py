@@ -169,3 +169,21 @@ def test_depth_obstacles_see_the_barrel_the_scanline_misses():
     scanline.integrate(obs.depth, info.true_pose, env.camera)
     near = scanline.grid.window(tuple(barrel), 0.4)
     assert not scanline.obstacles()[near[0] : near[2], near[1] : near[3]].any()
+
+
+def test_a_window_of_the_cost_map_is_the_same_as_the_whole_map_cut_there():
+    rng = np.random.default_rng(0)
+    gmap = GlobalMap(MapConfig(size_cells=96), (6.0, 6.0))
+    gmap.known[10:80, 5:90] = True
+    gmap.occupancy[:] = (rng.random((96, 96)) < 0.05).astype(np.float32)
+    gmap.hazard_known[20:60, 20:60] = True
+    gmap.hazard[:] = rng.random((96, 96)).astype(np.float32)
+    gmap.moving_step[40:42, 50:52] = 0.0
+    gmap.step = 5
+    mark_bump(gmap, (3.0, 3.0, 0.5), gmap.config.layers)
+    mark_damage(gmap, (5.0, 7.0, 0.0), gmap.config.layers)
+    window = gmap.cost_window(15, 30, 60, 70)
+    whole = gmap.cost_map()
+    assert np.array_equal(window, whole[15:60, 30:70])
+    gmap.changed()
+    assert np.array_equal(gmap.cost_window(-5, 90, 20, 120), whole[0:20, 90:96])  # clipped to the grid

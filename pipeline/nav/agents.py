@@ -227,7 +227,9 @@ class PlanningAgent(MappingAgent):
         cells = grid.to_cell(points)[:, None, :] + offsets[None, :, :]
         inside = grid.contains(cells)
         cells = np.clip(cells, 0, np.asarray(grid.shape) - 1)
-        cost = np.where(inside, self.map.cost_map()[cells[..., 0], cells[..., 1]], self.config.map.unknown_cost)
+        (r0, c0), (r1, c1) = cells.reshape(-1, 2).min(axis=0), cells.reshape(-1, 2).max(axis=0) + 1
+        window = self.map.cost_window(int(r0), int(c0), int(r1), int(c1))  # only the cells asked about
+        cost = np.where(inside, window[cells[..., 0] - r0, cells[..., 1] - c0], self.config.map.unknown_cost)
         return cost.max(axis=1)
 
     def _cost_rose(self) -> bool:

@@ -108,16 +108,17 @@ def _decayed(steps: np.ndarray, now: int, decay: float, pad: int) -> tuple[tuple
     return win, factor
 
 
-def add_layers(cost: np.ndarray, gmap: "GlobalMap") -> np.ndarray:
-    """In place on ``cost`` (the fused sensor cost): the bumper's lethal cells, the decaying damage and moving costs."""
+def add_layers(cost: np.ndarray, gmap: "GlobalMap", window: tuple[slice, slice]) -> np.ndarray:
+    """In place on ``cost`` (the fused sensor cost of ``window`` of the map): the bumper's lethal cells, the
+    decaying damage and moving costs."""
     config = gmap.config.layers
     size = gmap.grid.cell_size
-    damage = _decayed(gmap.hurt_step, gmap.step, config.damage_decay, 0)
+    damage = _decayed(gmap.hurt_step[window], gmap.step, config.damage_decay, 0)
     if damage is not None:
         win, factor = damage
         cost[win] += (config.damage_cost * factor).astype(np.float32)
     margin = config.moving_margin / size
-    moving = _decayed(gmap.moving_step, gmap.step, config.moving_decay, int(math.ceil(margin)) + 1)
+    moving = _decayed(gmap.moving_step[window], gmap.step, config.moving_decay, int(math.ceil(margin)) + 1)
     if moving is not None:
         win, factor = moving
         # Cost falls linearly from the moving cell to the margin: a grey dilation of factor * (1 - d / margin).
@@ -126,5 +127,5 @@ def add_layers(cost: np.ndarray, gmap: "GlobalMap") -> np.ndarray:
         nearest = cv2.dilate(factor, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(margin) + 1,) * 2))
         ramp = np.clip(1.0 - dist / margin, 0.0, 1.0) * nearest
         cost[win] += (config.moving_cost * ramp).astype(np.float32)
-    cost[gmap.bumped] = np.inf
+    cost[gmap.bumped[window]] = np.inf
     return cost

@@ -436,10 +436,12 @@ class GlobalMap:
         self.update(ego)
         return ego
 
-    def add_hits(self, xy: np.ndarray) -> None:
-        """Register scan hits (N, 2) world xy [m] in the cells they fall in (the scan matcher's reference)."""
+    def add_hits(self, xy: np.ndarray, max_hits: int = 2**31) -> None:
+        """Register scan hits (N, 2) world xy [m] in the cells they fall in (the scan matcher's reference);
+        a cell that holds ``max_hits`` already keeps its mean (the reference does not follow a drifting pose)."""
         cells = self.grid.to_cell(xy)
         inside = self.grid.contains(cells)
+        inside[inside] &= self.hit_n[cells[inside, 0], cells[inside, 1]] < max_hits
         r, c = cells[inside, 0], cells[inside, 1]
         np.add.at(self.hit_n, (r, c), 1.0)
         np.add.at(self.hit_x, (r, c), xy[inside, 0])
@@ -461,8 +463,22 @@ class GlobalMap:
         """The fused float32 cost map (``inf`` = obstacle) with the event layers, not inflated; cached until the next update."""
         if self._cost is None:
             cost = fuse_cost(self.occupancy, self.known, self.hazard, self.hazard_known, self.config)
-            self._cost = add_layers(cost, self)
+            self._cost = add_layers(cost, self, (slice(None), slice(None)))
         return self._cost
+
+    def cost_window(self, row0: int, col0: int, row1: int, col1: int) -> np.ndarray:
+        """The same cost as :meth:`cost_map` on cells [row0:row1, col0:col1] (clipped to the grid), computed on
+        that window alone: what a check along the next metres of a path needs every step, at a fraction of the map."""
+        if self._cost is not None:
+            return self._cost[max(row0, 0) : row1, max(col0, 0) : col1]
+        layers = self.config.layers
+        pad = int(math.ceil(max(self.config.hazard_margin, layers.moving_margin) / self.grid.cell_size)) + 2
+        rows, cols = self.grid.shape
+        r0, c0, r1, c1 = max(row0 - pad, 0), max(col0 - pad, 0), min(row1 + pad, rows), min(col1 + pad, cols)
+        win = (slice(r0, r1), slice(c0, c1))
+        cost = fuse_cost(self.occupancy[win], self.known[win], self.hazard[win], self.hazard_known[win], self.config)
+        cost = add_layers(cost, self, win)
+        return cost[max(row0, 0) - r0 : min(row1, rows) - r0, max(col0, 0) - c0 : min(col1, cols) - c0]
 
     def explored_area(self) -> float:
         """Area the scanline has observed [m²]."""

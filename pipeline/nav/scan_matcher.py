@@ -150,9 +150,11 @@ class ScanMatcher:
 
 @dataclass(frozen=True)
 class _Field:
-    """For each cell of a window of the map, the mean point (x, y) [m] of the nearest cell holding scan hits."""
+    """For each cell of a window of the map, the nearest registered surface: its mean point (x, y) [m] and its
+    unit normal, both (h, w, 2)."""
 
-    nearest: np.ndarray  # (h, w, 2) float64
+    point: np.ndarray
+    normal: np.ndarray
     row0: int
     col0: int
     origin: tuple[float, float]  # world xy of the map's cell (0, 0) corner [m]
@@ -161,12 +163,14 @@ class _Field:
 
 
 def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: float, sigma: float) -> _Field | None:
-    """The nearest registered surface point of every cell in a window (None with fewer than 3 hit cells there).
+    """The nearest registered surface of every cell in a window (None with fewer than 3 hit cells there).
 
     Scan points registered at their matched poses, not the averaged occupancy:
     rays grazing a wall carve free space through the wall cells they cross,
-    which would leave the wall full of holes; and a cell's mean point locates
-    the surface to a fraction of a cell, which a cell centre cannot.
+    which would leave the wall full of holes. Each hit cell's surface is its mean
+    point and a normal fitted to the mean points of its 5 x 5 neighbourhood
+    (point-to-line matching, as PL-ICP: distance to the nearest mean *point*
+    would pull a scan along a wall toward the sample spacing).
     """
     r0, c0, r1, c1 = gmap.grid.window(centre, radius)
     win = (slice(r0, r1), slice(c0, c1))
@@ -174,22 +178,37 @@ def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: floa
     hit = count > 0
     if hit.sum() < 3:
         return None
+    n = np.maximum(count, 1.0).astype(np.float64)
+    mx, my, w = gmap.hit_x[win] / n, gmap.hit_y[win] / n, hit.astype(np.float64)
+
+    def box(a: np.ndarray) -> np.ndarray:  # neighbourhood sums over 5 x 5 cells
+        return cv2.boxFilter(a, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    sw = np.maximum(box(w), 1.0)
+    ex, ey = box(w * mx) / sw, box(w * my) / sw
+    cxx, cyy, cxy = box(w * mx * mx) / sw - ex * ex, box(w * my * my) / sw - ey * ey, box(w * mx * my) / sw - ex * ey
+    along = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # the direction of largest spread: the surface
+    normal = np.stack([-np.sin(along), np.cos(along)], axis=-1)
     _, labels = cv2.distanceTransformWithLabels((~hit).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
     rows, cols = np.nonzero(hit)  # label k (1-based) is the k-th zero pixel in row-major order
-    n = count[rows, cols].astype(np.float64)
-    mean = np.stack([gmap.hit_x[win][rows, cols] / n, gmap.hit_y[win][rows, cols] / n], axis=1)
-    return _Field(mean[labels - 1], r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+    nearest = (rows[labels - 1], cols[labels - 1])
+    point = np.stack([mx[nearest], my[nearest]], axis=-1)
+    return _Field(point, normal[nearest], r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
 
 
 def _lookup(field: _Field, xy: np.ndarray) -> np.ndarray:
-    """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface point; 0 outside."""
+    """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface (along
+    its normal, plus how far the point lies past the surface's cell along it); 0 outside the window."""
     col = np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
     row = np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
-    h, w = field.nearest.shape[:2]
+    h, w = field.point.shape[:2]
     inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    near = field.nearest[np.where(inside, row, 0), np.where(inside, col, 0)]
-    d2 = ((xy - near) ** 2).sum(axis=-1)
-    return np.where(inside, np.exp(-0.5 * d2 / field.sigma**2), 0.0)
+    row, col = np.where(inside, row, 0), np.where(inside, col, 0)
+    offset = xy - field.point[row, col]
+    normal = field.normal[row, col]
+    across = (offset * normal).sum(axis=-1)
+    beyond = np.maximum(np.abs(offset[..., 0] * normal[..., 1] - offset[..., 1] * normal[..., 0]) - field.cell_size, 0.0)
+    return np.where(inside, np.exp(-0.5 * (across**2 + beyond**2) / field.sigma**2), 0.0)
 
 
 def _to_world(points: np.ndarray, pose: Pose) -> np.ndarray:
