@@ -30,6 +30,7 @@ def collect(
     walks_per_file: int = typer.Option(20, help="walks per MCAP file (one work unit)"),
     resolution: str = typer.Option("96x72", help="camera image WxH"),
     workers: int = typer.Option(1, help="processes"),
+    ray: str = typer.Option(None, "--ray", help="run the units as Ray tasks: local (start Ray here), auto (join the running cluster) or HOST:PORT; needs pip install '.[ray]'"),
     seed: int = typer.Option(0, help="base seed of starts, goals and sensor noise"),
     policy: str = typer.Option("random", help="walk policy: random (a random goal in the first view)"),
     quiet: bool = typer.Option(False, help="no progress bar"),
@@ -37,19 +38,24 @@ def collect(
     """Walk the sim's maps and log every walk to MCAP (resumable: finished files are skipped)."""
     from l2m.datasets.errors import DatasetError
     from l2m.pipeline.collect import CollectConfig, CollectError
+    from l2m.pipeline.executor import ExecutorError
     from l2m.pipeline.collect import collect as run_collect
 
     try:
         config = CollectConfig(
             maps=maps, walks_per_map=walks_per_map, walks_per_file=walks_per_file, resolution=resolution,
-            seed=seed, policy=policy, workers=workers,
+            seed=seed, policy=policy, workers=workers, ray=ray,
         )
     except ValueError as exc:
         fail(str(exc))
     try:
         report = run_collect(config, out, quiet=quiet)
-    except (CollectError, DatasetError, OSError) as exc:
+    except (CollectError, DatasetError, ExecutorError, OSError) as exc:
         fail(str(exc))
+    if report["failed"]:
+        for item in report["failed"] if quiet else ():
+            typer.echo(f"error: {out / item['file']}: {item['error']}", err=True)
+        fail(f"{len(report['failed'])} of {len(report['files'])} files failed after retries (run again to redo them): {', '.join(item['file'] for item in report['failed'])}")
     typer.echo(
         f"collected {report['walks']} walks, {report['frames']} frames ({report['damage_events']} damage events, "
         f"{report['bumps']} bumps) in {len(report['files'])} files under {out} "
@@ -62,16 +68,18 @@ def label(
     logs: Path = typer.Option(..., "--logs", help="directory of MCAP walk logs written by collect"),
     out: Path = typer.Option(..., "--out", help="dataset directory: data/*.parquet, manifest.json, README.md, label.json"),
     workers: int = typer.Option(1, help="processes (one log per unit)"),
+    ray: str = typer.Option(None, "--ray", help="run the units as Ray tasks: local (start Ray here), auto (join the running cluster) or HOST:PORT; needs pip install '.[ray]'"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Back-project walk outcomes into per-pixel labels: MCAP logs -> Parquet shards (resumable)."""
+    from l2m.pipeline.executor import ExecutorError
     from l2m.pipeline.label import LabelError
     from l2m.pipeline.label import label as run_label
     from l2m.pipeline.labels.backproject import LabelConfig
 
     try:
-        report = run_label(LabelConfig(), logs, out, workers, quiet=quiet)
-    except (LabelError, OSError) as exc:
+        report = run_label(LabelConfig(), logs, out, workers, ray=ray, quiet=quiet)
+    except (LabelError, ExecutorError, OSError) as exc:
         fail(str(exc))
     if quiet:  # otherwise the progress display has shown them as they happened
         for item in report["truncated"]:
@@ -99,6 +107,7 @@ def train(
     seed: int = typer.Option(0, help="seed of the weights, the data order and the flips"),
     workers: int = typer.Option(0, help="processes decoding shards (0 = in the training process: fastest on 2 cores)"),
     threads: int = typer.Option(0, help="torch compute threads (0 = one per core; 1 is faster when other processes keep the cores busy)"),
+    device: str = typer.Option("auto", help="auto (CUDA when torch sees one), cpu or cuda; bf16 autocast where native"),
     resume: bool = typer.Option(False, "--resume", help="continue OUT/last.pt after a kill; ends with the weights of an uninterrupted run"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
@@ -107,14 +116,14 @@ def train(
     from l2m.pipeline.train import TrainConfig, TrainError
     from l2m.pipeline.train import train as run_train
 
-    config = TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, workers=workers, threads=threads, resume=resume)
+    config = TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, workers=workers, threads=threads, device=device, resume=resume)
     try:
         report = run_train(config, dataset, out, quiet=quiet)
     except (TrainError, DatasetError, OSError) as exc:
         fail(str(exc))
     best = report["best"]
     typer.echo(
-        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']}) for {report['epochs']} epochs "
+        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']} on {report['device']}) for {report['epochs']} epochs "
         f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best epoch {best['epoch']}: "
         f"val loss {best['val_loss']:.4f}, masked accuracy {best['val_acc']:.3f}, "
         f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
@@ -135,12 +144,15 @@ def evaluate(
     replays: bool = typer.Option(True, help="write one MCAP replay per episode"),
     replay_every: int = typer.Option(1, help="log every k-th step to the replays (~11 kB per logged step at 96x72)"),
     workers: int = typer.Option(1, help="processes (one episode per unit)"),
+    device: str = typer.Option("auto", help="the model's device: auto (CUDA when torch sees one), cpu or cuda"),
+    ray: str = typer.Option(None, "--ray", help="run the units as Ray tasks: local (start Ray here), auto (join the running cluster) or HOST:PORT; needs pip install '.[ray]'"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.models.unet import ModelError
     from l2m.pipeline.evaluate import TASKS, EvalConfig, EvaluateError
     from l2m.pipeline.evaluate import evaluate as run_evaluate
+    from l2m.pipeline.executor import ExecutorError
     from l2m.sim.maps import MapSpecError
 
     if task != "all" and task not in TASKS:
@@ -148,10 +160,10 @@ def evaluate(
     try:
         config = EvalConfig(
             maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
-            navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every,
+            navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every, device=device,
         )
-        report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
-    except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
+        report = run_evaluate(config, model, out, workers=workers, ray=ray, quiet=quiet)
+    except (EvaluateError, ExecutorError, ModelError, MapSpecError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     seg = report["segmentation"].get("all")

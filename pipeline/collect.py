@@ -32,7 +32,7 @@ from l2m.sim.maps import parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import WorldMap
 
-from .executor import run_units
+from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
 
@@ -46,7 +46,7 @@ class CollectError(Exception):
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """What to collect. Every field but ``workers`` is recorded in each log's metadata."""
+    """What to collect. Every field but ``workers`` and ``ray`` is recorded in each log's metadata."""
 
     maps: str = "train"  # map seeds: "train" (0-59), "test" (1000-1014), "A-B" or "A,B,C"
     walks_per_map: int = 20  # walks on each map (a walk is ~17 frames at the default WalkConfig)
@@ -57,6 +57,7 @@ class CollectConfig:
     walk: WalkConfig = field(default_factory=WalkConfig)
     flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
     workers: int = 1  # processes (execution only: never changes the output bytes)
+    ray: str | None = None  # run the units as Ray tasks: local, auto or a cluster address (execution only)
 
     def __post_init__(self) -> None:
         problems = []
@@ -76,6 +77,8 @@ class CollectConfig:
             problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
         if self.flush_every < 1 or self.workers < 1:
             problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
         if problems:
             raise ValueError("invalid collect config: " + "; ".join(problems))
 
@@ -224,6 +227,8 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
 
     Finished files are skipped, so calling it again resumes an interrupted run.
+    A unit that fails every attempt is listed under ``failed`` (the others are
+    written); the caller decides the exit status, and a re-run collects only it.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -237,6 +242,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         )
     totals: dict[str, int] = {}
     files_skipped = frames_now = 0
+    failed = []
     todo = []
     for unit in units:
         counts = _finished_counts(unit)
@@ -251,7 +257,11 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         # walks already on disk start the bar without counting towards the speed, hence the ETA
         total = config.walks_per_map * len(config.map_seeds)
         task = progress.add_task("collect walks", total=total, completed=totals.get("walks", 0), rate="")
-        for unit, counts in run_units(collect_unit, todo, config.workers):
+        for unit, counts in run_units(collect_unit, todo, config.workers, ray=config.ray):
+            if isinstance(counts, UnitFailure):
+                failed.append({"file": Path(unit.path).name, "error": counts.error, "attempts": counts.attempts})
+                progress.console.print(f"error: {unit.path}: {counts.error}", markup=False, highlight=False, soft_wrap=True)
+                continue
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
             frames_now += counts["frames"]
@@ -268,7 +278,8 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         "bumps": totals.get("bump", 0),
         "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
         "files": sorted(Path(u.path).name for u in units),
-        "files_written": len(todo),
+        "files_written": len(todo) - len(failed),
+        "failed": sorted(failed, key=lambda f: f["file"]),
         "files_skipped": files_skipped,
         "seconds": round(seconds, 3),
         "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,

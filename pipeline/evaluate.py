@@ -47,7 +47,7 @@ from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import GRID_RES, Floor
 
-from .executor import run_units
+from .executor import UnitFailure, run_units
 from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
 from .nav.mapping import GlobalMap
 from .nav.planning import PlannerConfig, smooth_path
@@ -84,6 +84,7 @@ class EvalConfig:
     replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
     costmap_every: int = 10  # steps between /nav/costmap messages in the replay
     seed: int = 0  # base of every episode's env and agent seed
+    device: str = "auto"  # the model's: auto (CUDA when torch sees one), cpu or cuda (predictions differ across devices in the last bits)
     agent: AgentConfig = field(default_factory=AgentConfig)
 
     def __post_init__(self) -> None:
@@ -105,6 +106,10 @@ class EvalConfig:
         for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        from l2m.models.precision import DEVICES  # torch: evaluate needs it for every model anyway
+
+        if self.device not in DEVICES:
+            problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if problems:
             raise EvaluateError("invalid EvalConfig: " + "; ".join(problems))
 
@@ -153,30 +158,35 @@ def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
     return int(np.random.SeedSequence([config.seed, map_seed, run]).generate_state(1)[0])
 
 
-_MODELS: dict[str, Any] = {}  # checkpoint path -> loaded network, one per worker process
+_MODELS: dict[tuple[str, str], Any] = {}  # (checkpoint path, device) -> loaded network, one per worker process
 
 
-def _model(path: str):
-    """The network of a checkpoint, loaded once per process, batch norm folded in for inference.
+def _model(path: str, device: str):
+    """The network of a checkpoint on ``device`` (auto, cpu, cuda), loaded once per process, batch norm folded in.
 
-    Inference here is one frame at a time, interleaved with the sim: one torch
-    thread per worker process is fastest (two threads on two busy cores were
-    measured 20x slower at batch 1 from oversubscription).
+    Inference in an episode is one frame at a time, interleaved with the sim:
+    one torch thread per worker process is fastest on the CPU (two threads on
+    two busy cores were measured 20x slower at batch 1 from oversubscription).
     """
-    if path not in _MODELS:
+    if (path, device) not in _MODELS:
         import torch  # only where a model is used
+        from l2m.models import ModelError, resolve_device
         from l2m.models.inference import load_model
 
+        try:
+            resolved = resolve_device(device)
+        except ModelError as exc:
+            raise EvaluateError(str(exc)) from None
         torch.set_num_threads(1)
-        _MODELS[path] = load_model(path, fuse=True)
-    return _MODELS[path]
+        _MODELS[path, device] = load_model(path, fuse=True, device=resolved)
+    return _MODELS[path, device]
 
 
-def model_affordance(path: str):
-    """The affordance callable of a checkpoint: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
+def model_affordance(path: str, device: str = "auto"):
+    """The affordance callable of a checkpoint on ``device``: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
     from l2m.models.inference import predict
 
-    model = _model(path)
+    model = _model(path, device)
     return lambda rgbd: predict(model, rgbd)
 
 
@@ -220,7 +230,7 @@ def _episode(unit: Unit) -> dict[str, Any]:
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
+    affordance = model_affordance(unit.model_path, config.device) if unit.agent.endswith("+affordance") else None
     agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
@@ -330,19 +340,23 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
-    model = _model(unit.model_path)
+    model = _model(unit.model_path, config.device)
     rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
-    tp = fp = fn = tn = 0
-    for k in range(config.segmentation_frames):
+    frames, truths = [], []
+    for _ in range(config.segmentation_frames):
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
         for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
             obs, _, info = env.step(int(rng.integers(3)))
-        pred = predict(model, rgbd_from_observation(obs.rgb, obs.depth)) > 0.5  # non-navigable
-        truth = ~info.navigability
-        tp += int((pred & truth).sum())
-        fp += int((pred & ~truth).sum())
-        fn += int((~pred & truth).sum())
-        tn += int((~pred & ~truth).sum())
+        frames.append(rgbd_from_observation(obs.rgb, obs.depth))
+        truths.append(~info.navigability)
+    # The frames do not depend on the model: one batch per map, which a GPU (and the CPU) runs faster than frame by frame.
+    pred = predict(model, np.stack(frames)) > 0.5  # (N, H, W) non-navigable
+    truth = np.stack(truths)
+    tp = int((pred & truth).sum())
+    fp = int((pred & ~truth).sum())
+    fn = int((~pred & truth).sum())
+    tn = int((~pred & ~truth).sum())
+
     return {
         "task": "segmentation",
         "map_seed": unit.map_seed,
@@ -386,9 +400,16 @@ def evaluate(
     out_dir: str | Path,
     *,
     workers: int = 1,
+    ray: str | None = None,
     quiet: bool = False,
 ) -> dict[str, Any]:
-    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+
+    ``workers`` and ``ray`` say where the units run (:func:`~l2m.pipeline.executor.run_units`).
+    Units that fail every attempt are named in an :class:`EvaluateError` raised
+    once the others have finished (and been saved); no report is written for an
+    incomplete evaluation, and a re-run does only the failed units.
+    """
     out = Path(out_dir)
     if config.needs_model():
         if model_path is None:
@@ -398,12 +419,15 @@ def evaluate(
         read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
     model = None if model_path is None else str(model_path)
     units = plan_units(config, model, out)
-    results = []
+    results, failed = [], []
     threads = _torch_threads()
     try:
         with stage_progress(quiet=quiet) as progress:
             task = progress.add_task("evaluate", total=len(units), rate="")
-            for unit, result in run_units(run_unit, units, workers):
+            for unit, result in run_units(run_unit, units, workers, ray=ray):
+                if isinstance(result, UnitFailure):
+                    failed.append(f"{unit.result_path().relative_to(out)}: {result.error}")
+                    continue
                 results.append(result)
                 progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
     finally:
@@ -411,6 +435,8 @@ def evaluate(
             import torch
 
             torch.set_num_threads(threads)
+    if failed:
+        raise EvaluateError(f"{len(failed)} of {len(units)} units failed after retries (the others are saved; run again to redo them): {'; '.join(failed)}")
     report = aggregate(results, config)
     report["model"] = model
     report["config"] = config.to_json()

@@ -2,8 +2,15 @@
 
 A unit is a plain picklable value; ``fn(unit)`` does the work, writes its output
 under a temporary name and renames it when complete, and returns a small
-picklable summary. Local processes run the units today (``workers``); a Ray or
-Dask executor only has to provide the same ``run_units`` signature.
+picklable summary. The units run in this process (``workers <= 1``), in a pool
+of local processes (``workers > 1``), or as Ray tasks (``ray="local"``,
+``"auto"`` or a cluster address; see :mod:`.ray_executor`). Where they run never
+changes what they write: every unit's bytes depend on the unit alone.
+
+A unit that raises is run again, up to ``retries`` more times; one that still
+fails comes back as a :class:`UnitFailure` beside the results of the others,
+so the stage reports it by name and a re-run (which skips finished units) does
+only what failed.
 """
 
 from __future__ import annotations
@@ -14,13 +21,41 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from typing import TypeVar
 
 U = TypeVar("U")
 R = TypeVar("R")
 
-
+RETRIES = 2  # extra attempts of a failing unit: a crashed worker or a full disk may pass, a bug fails them all
 PARENT_POLL_S = 0.2  # how soon a worker notices that the process that started it is gone
+RAY_MODES = ("local", "auto")  # start a one-machine Ray instance here / join the running cluster
+
+
+class ExecutorError(Exception):
+    """The units cannot be run as asked (Ray missing, a bad address); one line."""
+
+
+@dataclass(frozen=True)
+class UnitFailure:
+    """What ``run_units`` yields for a unit that failed every attempt."""
+
+    error: str  # "ExceptionType: first line of its message"
+    attempts: int
+
+
+def describe(exc: BaseException) -> str:
+    """One line naming an exception; a Ray task error is described by the unit's own exception."""
+    cause = getattr(exc, "cause", None) or exc  # ray.exceptions.RayTaskError keeps it as .cause
+    lines = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {lines[0] if lines else ''}".rstrip(": ")
+
+
+def ray_address_problem(address: str | None) -> str | None:
+    """Why ``address`` is not a Ray setting (None, local, auto, host:port or ray://host:port), or None."""
+    if address is None or address in RAY_MODES or address.startswith("ray://") or ":" in address:
+        return None
+    return f"ray must be local, auto, HOST:PORT or ray://HOST:PORT, got {address!r}"
 
 
 def _exit_with_parent(parent_pid: int) -> None:
@@ -40,34 +75,74 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def run_units(fn: Callable[[U], R], units: Iterable[U], workers: int = 1) -> Iterator[tuple[U, R]]:
-    """Run ``fn`` over ``units``; yield ``(unit, result)`` as each finishes.
+def run_units(
+    fn: Callable[[U], R],
+    units: Iterable[U],
+    workers: int = 1,
+    *,
+    ray: str | None = None,
+    retries: int = RETRIES,
+) -> Iterator[tuple[U, R | UnitFailure]]:
+    """Run ``fn`` over ``units``; yield ``(unit, result)`` as each finishes, in completion order.
 
-    ``workers <= 1`` runs in this process (easy to debug, no pickling). With more
-    workers, units run in a pool of ``workers`` processes started with ``spawn``
-    (safe next to torch's threads) and results arrive in completion order. An
-    exception in a unit is re-raised here, after the units already running finish.
-    Workers exit on their own within ``PARENT_POLL_S`` if this process is killed.
+    ``result`` is ``fn(unit)``, or a :class:`UnitFailure` once the unit has failed
+    ``1 + retries`` times. ``ray=None`` runs locally: ``workers <= 1`` in this
+    process (easy to debug, no pickling), else in a pool of ``workers`` processes
+    started with ``spawn`` (safe next to torch's threads) that exit on their own
+    within ``PARENT_POLL_S`` if this process is killed. ``ray`` set runs the units
+    as Ray tasks (:func:`.ray_executor.run_on_ray`; ``workers`` is then the CPU
+    count of a ``"local"`` instance). Stopping the iteration (Ctrl-C, an
+    exception in the caller) cancels the units not yet finished.
     """
     units = list(units)
-    if workers <= 1 or len(units) <= 1:
+    problem = ray_address_problem(ray)
+    if problem:
+        raise ExecutorError(problem)
+    if ray is not None:
+        from .ray_executor import run_on_ray
+
+        yield from run_on_ray(fn, units, ray, workers=workers, retries=retries)
+    elif workers <= 1 or len(units) <= 1:
         for unit in units:
-            yield unit, fn(unit)
-        return
+            yield unit, _in_process(fn, unit, retries)
+    else:
+        yield from _in_pool(fn, units, workers, retries)
+
+
+def _in_process(fn: Callable[[U], R], unit: U, retries: int) -> R | UnitFailure:
+    for attempt in range(1, retries + 2):
+        try:
+            return fn(unit)
+        except Exception as exc:  # noqa: BLE001 - the unit fails alone; its error is reported by name
+            error = describe(exc)
+    return UnitFailure(error, attempt)
+
+
+def _in_pool(fn: Callable[[U], R], units: list[U], workers: int, retries: int) -> Iterator[tuple[U, R | UnitFailure]]:
     context = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        pending: dict[Future, U] = {}
+        pending: dict[Future, tuple[U, int]] = {}  # future -> (unit, attempt)
         todo = iter(units)
-        # Keep at most 2 units per worker queued so an interrupt loses little work.
-        for unit in todo:
-            pending[pool.submit(fn, unit)] = unit
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                unit = pending.pop(fut)
-                yield unit, fut.result()
-                nxt = next(todo, None)
-                if nxt is not None:
-                    pending[pool.submit(fn, nxt)] = nxt
+        try:
+            # Keep at most 2 units per worker queued so an interrupt loses little work.
+            for unit in todo:
+                pending[pool.submit(fn, unit)] = (unit, 1)
+                if len(pending) >= 2 * workers:
+                    break
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    unit, attempt = pending.pop(fut)
+                    try:
+                        result = fut.result()
+                    except Exception as exc:  # noqa: BLE001
+                        if attempt <= retries:
+                            pending[pool.submit(fn, unit)] = (unit, attempt + 1)
+                            continue
+                        result = UnitFailure(describe(exc), attempt)
+                    yield unit, result
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        pending[pool.submit(fn, nxt)] = (nxt, 1)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)  # queued units never start; running ones finish

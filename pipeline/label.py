@@ -48,7 +48,7 @@ from l2m.datasets.shards import (
 from l2m.datasets.walk_log import Walk, read_walks
 from l2m.sim.camera import PinholeCamera
 
-from .executor import run_units
+from .executor import UnitFailure, run_units
 from .labels.backproject import LabelConfig, label_walk
 from .progress import stage_progress
 
@@ -168,11 +168,14 @@ def _write_shard(log: Path, shard: Path, config: LabelConfig, extra: dict) -> No
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
-def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, workers: int = 1, *, quiet: bool = False) -> dict:
+def label(
+    config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, workers: int = 1, *, ray: str | None = None, quiet: bool = False
+) -> dict:
     """Label every ``*.mcap`` log in ``logs_dir`` into the dataset directory ``out_dir``; returns the report.
 
     The report (also ``out_dir/label.json``) lists failed logs under ``failed``;
-    the caller decides the exit status.
+    the caller decides the exit status. ``workers`` and ``ray`` say where the
+    units run (:func:`~l2m.pipeline.executor.run_units`), never what they write.
     """
     logs_dir, out = Path(logs_dir), Path(out_dir)
     logs = sorted(p for p in logs_dir.glob("*.mcap") if p.is_file()) if logs_dir.is_dir() else []
@@ -191,7 +194,10 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, worker
     results, frames_done = [], 0
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task("label", total=len(units), rate="")
-        for _, result in run_units(label_unit, units, workers):
+        for unit, result in run_units(label_unit, units, workers, ray=ray):
+            if isinstance(result, UnitFailure):  # not bad input (label_unit reports that itself): a crash, every attempt
+                result = {"log": Path(unit.log).name, "shard": Path(unit.shard).name, "ok": False, "skipped": False,
+                          "error": f"{unit.log}: {result.error} ({result.attempts} attempts)", "truncated": "", "frames": 0}
             results.append(result)
             frames_done += result["frames"]
             if result["error"]:

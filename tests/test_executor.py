@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-from l2m.pipeline.executor import run_units
+from l2m.pipeline.collect import CollectConfig
+from l2m.pipeline.executor import ExecutorError, UnitFailure, run_units
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -22,6 +23,44 @@ def _square(n: int) -> int:
 def test_units_run_in_workers_and_every_result_comes_back():
     results = dict(run_units(_square, range(6), workers=2))
     assert results == {n: n * n for n in range(6)}
+
+
+def _fails_first(unit: tuple[str, str]) -> str:
+    """Counts its attempts in ``DIR/NAME``; "flaky" fails its first attempt, "bad" every one."""
+    name, folder = unit
+    count = Path(folder) / name
+    count.write_text(str(int(count.read_text()) + 1 if count.exists() else 1))
+    n = int(count.read_text())
+    if name == "bad" or (name == "flaky" and n == 1):
+        raise OSError(f"{name}: attempt {n} failed")
+    return name
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_unit_is_retried_then_comes_back_as_a_failure_beside_the_others(tmp_path, workers):
+    units = [(name, str(tmp_path)) for name in ("a", "flaky", "bad", "b")]
+    results = {unit[0]: result for unit, result in run_units(_fails_first, units, workers, retries=1)}
+    assert results == {"a": "a", "flaky": "flaky", "b": "b", "bad": UnitFailure("OSError: bad: attempt 2 failed", attempts=2)}
+    assert {name: (tmp_path / name).read_text() for name in results} == {"a": "1", "flaky": "2", "bad": "2", "b": "1"}
+
+
+def test_ray_without_the_extra_fails_in_one_line_naming_the_install(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError, as where it is not installed
+    with pytest.raises(ExecutorError, match=r"^--ray needs Ray, which is not installed here: pip install '\.\[ray\]'$"):
+        list(run_units(_square, [1, 2], ray="local"))
+    from typer.testing import CliRunner
+
+    sys.path.insert(0, str(REPO))
+    import cli
+
+    result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "1", "--out", str(tmp_path), "--ray", "local", "--quiet"])
+    assert result.exit_code == 2
+    assert result.output == "error: --ray needs Ray, which is not installed here: pip install '.[ray]'\n"
+
+
+def test_a_bad_ray_address_is_refused_in_the_config():
+    with pytest.raises(ValueError, match="ray must be local, auto, HOST:PORT or ray://HOST:PORT, got 'nowhere'"):
+        CollectConfig(ray="nowhere")
 
 
 def _cmdline(pid: str) -> bytes:

@@ -1,0 +1,105 @@
+"""Work units as Ray tasks: the same units, the same bytes, on one machine or on a cluster.
+
+    for unit, result in run_units(collect_unit, units, ray="auto"): ...
+
+``ray="local"`` starts a Ray instance on this machine (``workers`` CPUs, or
+every core when ``workers`` is 1) and stops it at the end; ``"auto"`` joins the
+cluster that ``ray start`` set up on this node; ``HOST:PORT`` or
+``ray://HOST:PORT`` joins that one. A process already connected to Ray
+(``ray.init`` called earlier) is used as it is and stays connected.
+
+Each unit is one task asking for one CPU, all submitted at once so that the
+scheduler (and an autoscaler) sees the whole demand. Ray runs a failing task
+again up to ``retries`` times (``max_retries``: a crashed worker or a lost node;
+``retry_exceptions``: an exception); one that fails every attempt comes back as
+a :class:`~.executor.UnitFailure`. Leaving the loop early, Ctrl-C included,
+cancels every task not yet finished (``force``: a unit is native code in the
+sim or the labeller and cannot be interrupted politely).
+
+Paths: a task runs in the driver's working directory where its node has it, so
+relative paths mean what they mean locally. Every input and output path must be
+on a file system that every node mounts at the same place (NFS, Lustre, a cloud
+file share): a unit writes a temporary file and renames it, which needs a real
+file system. Object storage URLs (``s3://``, ``gs://``) are not supported.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+from .executor import ExecutorError, UnitFailure, describe
+
+U = TypeVar("U")
+R = TypeVar("R")
+
+INSTALL = "pip install '.[ray]'"
+
+
+def import_ray():
+    """The ``ray`` module, or an :class:`ExecutorError` naming the install command."""
+    try:
+        import ray
+    except ImportError:
+        raise ExecutorError(f"--ray needs Ray, which is not installed here: {INSTALL}") from None
+    return ray
+
+
+@contextlib.contextmanager
+def ray_connection(address: str, num_cpus: int | None = None, **init: Any) -> Iterator[Any]:
+    """Connect this process to Ray for the block (see the module docstring); yields the ``ray`` module.
+
+    ``num_cpus`` and ``init`` (e.g. ``object_store_memory`` [bytes]) apply to a
+    ``"local"`` instance only: a running cluster has its own resources.
+    """
+    ray = import_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    if address == "local":
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, logging_level=logging.WARNING, **init)
+    else:
+        try:
+            ray.init(address=address, logging_level=logging.WARNING)
+        except ConnectionError as exc:
+            raise ExecutorError(f"cannot join the Ray cluster at {address}: {describe(exc)}") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def _task(fn: Callable[[U], R], cwd: str, unit: U) -> R:
+    """One unit in a Ray worker, in the driver's working directory if this node has it."""
+    if os.getcwd() != cwd:
+        with contextlib.suppress(OSError):  # absent on this node: absolute paths still work
+            os.chdir(cwd)
+    return fn(unit)
+
+
+def run_on_ray(
+    fn: Callable[[U], R], units: list[U], address: str, *, workers: int, retries: int
+) -> Iterator[tuple[U, R | UnitFailure]]:
+    """``run_units`` on Ray: yield ``(unit, result or UnitFailure)`` in completion order."""
+    if not units:
+        return
+    with ray_connection(address, num_cpus=workers if workers > 1 else None) as ray:
+        task = ray.remote(_task).options(num_cpus=1, max_retries=retries, retry_exceptions=True)
+        cwd = os.getcwd()
+        pending = {task.remote(fn, cwd, unit): unit for unit in units}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    unit = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001 - the unit fails alone; its error is reported by name
+                        result = UnitFailure(describe(exc), 1 + retries)
+                    yield unit, result
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)

@@ -1,0 +1,186 @@
+"""Stages as Ray tasks: the bytes of local processes, failures reported by name, Ctrl-C cancels.
+
+One local Ray instance (2 CPUs, no dashboard, a small object store) serves the
+whole module: it is started by the executor's own ``ray_connection("local")``,
+so ``--ray local`` inside this process joins it instead of starting another.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install '.[ray]'")
+
+from l2m.pipeline.collect import CollectConfig, collect  # noqa: E402
+from l2m.pipeline.evaluate import EvalConfig, evaluate  # noqa: E402
+from l2m.pipeline.executor import UnitFailure, run_units  # noqa: E402
+from l2m.pipeline.ray_executor import ray_connection  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+import cli  # noqa: E402
+
+
+def _descendants(*roots: int) -> set[int]:
+    """Every live descendant of the processes ``roots`` (read from /proc)."""
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), list(roots)
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"  # a zombie is dead, waiting to be reaped
+
+
+def _wait_until_dead(pids: set[int], seconds: float) -> set[int]:
+    deadline = time.monotonic() + seconds
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return {p for p in pids if _alive(p)}
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    before = _descendants(os.getpid())
+    with ray_connection("local", num_cpus=2, object_store_memory=80 * 2**20):
+        ray_roots = _descendants(os.getpid()) - before  # Ray's GCS server, raylet, ...: the workers are theirs
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import a test module
+        yield
+        ray_processes = ray_roots | _descendants(*ray_roots)
+    assert len(ray_roots) >= 2, "expected Ray's GCS server and raylet among this process's children"
+
+    assert not _wait_until_dead(ray_processes, 30), "a Ray process outlived ray.shutdown()"
+
+
+def _files(root: Path, pattern: str) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob(pattern))}
+
+
+def test_collect_and_label_with_ray_local_give_the_bytes_of_two_workers(ray_instance, tmp_path):
+    runner = CliRunner()
+    collect_args = ["collect", "--maps", "0-1", "--walks-per-map", "4", "--walks-per-file", "2", "--resolution", "64x48", "--quiet"]
+    outputs = {}
+    for mode, execution in (("workers", ["--workers", "2"]), ("ray", ["--ray", "local"])):
+        logs, dataset = tmp_path / mode / "logs", tmp_path / mode / "dataset"
+        result = runner.invoke(cli.app, [*collect_args, "--out", str(logs), *execution])
+        assert result.exit_code == 0, result.output
+        result = runner.invoke(cli.app, ["label", "--logs", str(logs), "--out", str(dataset), "--quiet", *execution])
+        assert result.exit_code == 0, result.output
+        outputs[mode] = (_files(logs, "*.mcap"), _files(dataset, "*.parquet"), (dataset / "manifest.json").read_bytes())
+    logs, shards, _ = outputs["workers"]
+    assert len(logs) == 4 and len(shards) == 4
+    assert outputs["ray"] == outputs["workers"]
+
+
+def test_evaluate_on_ray_gives_the_bytes_of_one_process(ray_instance, tmp_path):
+    import torch
+    from l2m.models.inference import CHECKPOINT_FORMAT
+    from l2m.models.unet import build_model
+
+    model = tmp_path / "tiny.pt"
+    torch.manual_seed(0)
+    torch.save({"format": CHECKPOINT_FORMAT, "arch": "unet-small", "input_size": [64, 48], "model": build_model("unet-small").state_dict(), "epoch": 0}, model)
+    config = EvalConfig(
+        maps="1000", runs=2, exploration_agents=("frontier", "frontier+affordance"), navigation_agents=("nav+affordance",),
+        exploration_steps=20, navigation_steps=20, coverage_every=5, segmentation_frames=3, resolution="64x48", costmap_every=5, device="cpu",
+    )
+    evaluate(config, model, tmp_path / "local", quiet=True)
+    evaluate(config, model, tmp_path / "ray", ray="local", quiet=True)
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    for pattern in ("*.json", "*.mcap", "report.md"):
+        expected = _files(local, pattern)
+        assert expected and _files(on_ray, pattern) == expected, pattern
+
+
+def _flaky(unit: tuple[str, str]) -> str:
+    """Appends a line per attempt to ``DIR/NAME.attempts``; "flaky" fails its first attempt, "bad" every one."""
+    name, folder = unit
+    attempts = Path(folder) / f"{name}.attempts"
+    with attempts.open("a") as f:
+        f.write("x\n")
+    n = len(attempts.read_text().splitlines())
+    if name == "bad" or (name == "flaky" and n == 1):
+        raise RuntimeError(f"{name} fails on attempt {n}")
+    return f"{name} done"
+
+
+def test_a_failing_task_is_retried_then_reported_while_the_others_finish(ray_instance, tmp_path):
+    units = [(name, str(tmp_path)) for name in ("a", "flaky", "bad", "b")]
+    results = {unit[0]: result for unit, result in run_units(_flaky, units, ray="local", retries=2)}
+    assert results["a"] == "a done" and results["b"] == "b done"
+    assert results["flaky"] == "flaky done"
+    assert results["bad"] == UnitFailure("RuntimeError: bad fails on attempt 3", attempts=3)
+    attempts = {name: len((tmp_path / f"{name}.attempts").read_text().splitlines()) for name in ("a", "flaky", "bad", "b")}
+    assert attempts == {"a": 1, "flaky": 2, "bad": 3, "b": 1}
+
+
+def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray_instance, tmp_path):
+    config = CollectConfig(maps="0", walks_per_map=6, walks_per_file=2, resolution="64x48", ray="local")
+    blocked = tmp_path / "m0000-w0002-0003.mcap"
+    blocked.mkdir()  # a directory where the log goes: its rename fails on every attempt
+    report = collect(config, tmp_path, quiet=True)
+    assert [f["file"] for f in report["failed"]] == [blocked.name]
+    assert report["failed"][0]["error"].startswith("IsADirectoryError") and report["failed"][0]["attempts"] == 3
+    assert report["files_written"] == 2 and sorted(p.name for p in tmp_path.glob("*.mcap") if p.is_file()) == [
+        "m0000-w0000-0001.mcap",
+        "m0000-w0004-0005.mcap",
+    ]
+    result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "6", "--walks-per-file", "2", "--resolution", "64x48",
+                                          "--quiet", "--ray", "local", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "1 of 3 files failed after retries" in result.output and blocked.name in result.output
+
+    blocked.rmdir()
+    written = {p: p.stat().st_mtime_ns for p in tmp_path.glob("*.mcap")}
+    report = collect(config, tmp_path, quiet=True)
+    assert (report["files_skipped"], report["files_written"], report["failed"]) == (2, 1, [])
+    assert blocked.is_file() and all(p.stat().st_mtime_ns == t for p, t in written.items())
+
+
+def _sleepy(unit: tuple[int, str]) -> int:
+    """Writes its worker's pid to ``DIR/started-N``, sleeps a minute, then writes ``DIR/done-N``."""
+    n, folder = unit
+    (Path(folder) / f"started-{n}").write_text(str(os.getpid()))
+    time.sleep(60)
+    (Path(folder) / f"done-{n}").write_text("")
+    return n
+
+
+def test_ctrl_c_cancels_the_submitted_tasks(ray_instance, tmp_path):
+    def interrupt_once_two_run() -> None:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("started-*"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends
+
+    threading.Thread(target=interrupt_once_two_run, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        list(run_units(_sleepy, [(n, str(tmp_path)) for n in range(4)], ray="local"))
+    running = {int(p.read_text()) for p in tmp_path.glob("started-*")}
+    assert len(running) == 2, "two tasks run on the 2 CPUs, two wait"
+    assert not _wait_until_dead(running, 30), "a cancelled task's worker is still running"
+    time.sleep(2.0)  # a queued task that was not cancelled would start now
+
+    assert len(list(tmp_path.glob("started-*"))) == 2 and not list(tmp_path.glob("done-*"))
