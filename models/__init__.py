@@ -3,13 +3,14 @@
 from .inference import CHECKPOINT_FORMAT, fuse_batch_norm, load_model, model_from_checkpoint, predict, read_checkpoint, rgbd_from_observation
 from .loss import masked_bce, masked_bce_terms
 from .metrics import SegmentationCounts
-from .precision import DTYPES, autocast, cpu_has_native_bf16, resolve_dtype
+from .precision import DEVICES, DTYPES, autocast, cpu_has_native_bf16, resolve_device, resolve_dtype
 from .unet import ARCHS, DEFAULT_ARCH, IN_CHANNELS, ModelError, RGBDNet, build_model, count_parameters
 
 __all__ = [
     "ARCHS",
     "CHECKPOINT_FORMAT",
     "DEFAULT_ARCH",
+    "DEVICES",
     "DTYPES",
     "IN_CHANNELS",
     "ModelError",
@@ -26,6 +27,7 @@ __all__ = [
     "model_from_checkpoint",
     "predict",
     "read_checkpoint",
+    "resolve_device",
     "resolve_dtype",
     "rgbd_from_observation",
 ]

@@ -68,15 +68,16 @@ def fuse_batch_norm(model: RGBDNet) -> RGBDNet:
     return fused
 
 
-def load_model(path: str | os.PathLike, *, fuse: bool = False) -> RGBDNet:
-    """Load ``last.pt`` / ``best.pt`` into a ready-to-use network (eval mode, CPU, channels_last).
+def load_model(path: str | os.PathLike, *, fuse: bool = False, device: str = "cpu") -> RGBDNet:
+    """Load ``last.pt`` / ``best.pt`` into a ready-to-use network (eval mode, channels_last, on ``device``).
 
     fuse: fold batch norms into convolutions (``fuse_batch_norm``): faster
-    inference, but the result cannot be trained further.
+    inference, but the result cannot be trained further. device: ``"cpu"`` or
+    ``"cuda"`` (resolved: see ``resolve_device``).
     """
     model = model_from_checkpoint(read_checkpoint(path))
     model = fuse_batch_norm(model) if fuse else model
-    return model.to(memory_format=torch.channels_last)
+    return model.to(device, memory_format=torch.channels_last)
 
 
 def rgbd_from_observation(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
@@ -109,7 +110,8 @@ def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | tor
     Tensors are channels-first: ``(N, 4, H, W)`` -> ``(N, H, W)``, ``(4, H, W)`` -> ``(H, W)``.
     NumPy arrays are channels-last, as images are: ``(N, H, W, 4)`` -> ``(N, H, W)``,
     ``(H, W, 4)`` -> ``(H, W)``. Any H, W works. The model is run in eval mode
-    (its previous mode is restored) without autograd.
+    (its previous mode is restored) without autograd, on the model's device;
+    the result comes back where the input was.
     """
     as_numpy = isinstance(rgbd, np.ndarray)
     x = torch.from_numpy(np.ascontiguousarray(rgbd, dtype=np.float32)) if as_numpy else rgbd.float()
@@ -123,6 +125,8 @@ def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | tor
         x = x.unsqueeze(0) if single else x
         if x.dim() != 4 or x.shape[1] != IN_CHANNELS:
             raise ModelError(f"expected a tensor ({IN_CHANNELS}, H, W) or (N, {IN_CHANNELS}, H, W), got {tuple(rgbd.shape)}")
+    source = x.device
+    x = x.to(next(model.parameters()).device, non_blocking=True)  # the model's device, CPU or CUDA
     # Switching modes walks every module (~1 ms for unet-small): only a model in training mode pays it.
     was_training = model.training
     if was_training:
@@ -133,5 +137,5 @@ def predict(model: RGBDNet, rgbd: np.ndarray | torch.Tensor) -> np.ndarray | tor
     finally:
         if was_training:
             model.train()
-    prob = prob[0] if single else prob
+    prob = (prob[0] if single else prob).to(source)
     return prob.numpy() if as_numpy else prob

@@ -1,4 +1,5 @@
-"""Which floating-point type the networks compute in on this CPU: bf16 where it is native, fp32 otherwise."""
+"""Where and in which floating-point type the networks compute: CUDA when asked for (or seen, with "auto"),
+bf16 where it is native (CUDA with bf16 support, a CPU with AVX512-BF16 or AMX), fp32 otherwise."""
 
 from __future__ import annotations
 
@@ -7,6 +8,18 @@ import torch
 from .unet import IN_CHANNELS, ModelError
 
 DTYPES = ("auto", "bf16", "fp32")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def resolve_device(requested: str = "auto") -> str:
+    """``"cuda"`` or ``"cpu"``: ``"auto"`` is CUDA when torch sees a CUDA device; ``"cuda"`` without one is an error."""
+    if requested not in DEVICES:
+        raise ModelError(f"device must be one of {', '.join(DEVICES)}, got {requested!r}")
+    if requested == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if requested == "cuda" and not torch.cuda.is_available():
+        raise ModelError(f"device cuda: torch {torch.__version__} sees no CUDA device (a CPU build, or no GPU here); use --device cpu or auto")
+    return requested
 
 
 def cpu_has_native_bf16() -> bool:
@@ -27,15 +40,17 @@ def cpu_has_native_bf16() -> bool:
         return False
 
 
-def resolve_dtype(requested: str = "auto") -> str:
-    """``"bf16"`` or ``"fp32"``: what to compute in (``"auto"`` decides by ``cpu_has_native_bf16``)."""
+def resolve_dtype(requested: str = "auto", device: str = "cpu") -> str:
+    """``"bf16"`` or ``"fp32"``: what to compute in on a resolved ``device``
+    (``"auto"`` decides by ``torch.cuda.is_bf16_supported`` or ``cpu_has_native_bf16``)."""
     if requested not in DTYPES:
         raise ModelError(f"dtype must be one of {', '.join(DTYPES)}, got {requested!r}")
     if requested == "auto":
-        return "bf16" if cpu_has_native_bf16() else "fp32"
+        native = torch.cuda.is_bf16_supported() if device == "cuda" else cpu_has_native_bf16()
+        return "bf16" if native else "fp32"
     return requested
 
 
-def autocast(dtype: str) -> torch.autocast:
-    """The autocast context for a resolved dtype (a no-op for fp32)."""
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == "bf16")
+def autocast(dtype: str, device: str = "cpu") -> torch.autocast:
+    """The autocast context for a resolved dtype on a resolved device (a no-op for fp32)."""
+    return torch.autocast(device, dtype=torch.bfloat16, enabled=dtype == "bf16")

@@ -37,6 +37,7 @@ from l2m.models import (
     ARCHS,
     CHECKPOINT_FORMAT,
     DEFAULT_ARCH,
+    DEVICES,
     DTYPES,
     IN_CHANNELS,
     ModelError,
@@ -48,6 +49,7 @@ from l2m.models import (
     masked_bce_terms,
     model_from_checkpoint,
     read_checkpoint,
+    resolve_device,
     resolve_dtype,
 )
 from torch.utils.data import DataLoader
@@ -78,7 +80,8 @@ class TrainConfig:
     threads: int = 0  # torch compute threads (0 = torch's default, one per core; 1 is faster on a busy machine)
     val_fraction: float = 0.2  # share of maps (never frames) held out for validation
     hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
-    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
+    dtype: str = "auto"  # "auto" = bf16 autocast where the device has native bf16 (CUDA, a recent CPU), else fp32
+    device: str = "auto"  # "auto" = CUDA when torch sees one, else "cpu"; on CUDA give --workers 2+ to decode shards beside the GPU
     resume: bool = False  # continue OUT/last.pt instead of refusing to overwrite it
 
     def validate(self) -> None:
@@ -101,6 +104,8 @@ class TrainConfig:
             problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
         if self.dtype not in DTYPES:
             problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.device not in DEVICES:
+            problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if problems:
             raise TrainError("; ".join(problems))
 
@@ -115,6 +120,13 @@ def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Itera
             chunk = []
     if chunk:
         yield {k: torch.stack([f[k] for f in chunk]) for k in chunk[0]}
+
+
+def to_device(batch: dict[str, torch.Tensor], device: str) -> dict[str, torch.Tensor]:
+    """A batch on ``device``; for CUDA through pinned memory, so the copy runs beside the GPU's work (``non_blocking``)."""
+    if device == "cpu":
+        return batch
+    return {k: v.pin_memory().to(device, non_blocking=True) for k, v in batch.items()}
 
 
 def frame_loader(dataset: ShardDataset, workers: int) -> DataLoader:
@@ -167,18 +179,21 @@ def train_epoch(
     flips: torch.Generator | None,
     dtype: str,
     on_step: Callable[[int, float], None],
+    device: str = "cpu",
 ) -> tuple[int, float | None]:
     """One epoch of optimiser steps; returns (frames seen, weighted mean training loss).
 
-    flips: the generator of the random mirroring (None: no augmentation);
+    flips: the generator of the random mirroring (None: no augmentation; it
+    runs on the CPU, so the flips are the same on every device);
     on_step(frames seen so far, batch loss) is called after every step.
     """
     seen, loss_sum, weight_sum = 0, 0.0, 0.0
     for batch in batches:
         if flips is not None:
             batch = flip_batch(batch, flips)
+        batch = to_device(batch, device)
         x = batch["rgbd"].contiguous(memory_format=torch.channels_last)  # (N, 4, H, W)
-        with autocast(dtype):
+        with autocast(dtype, device):
             logits = model(x)  # (N, 1, H, W)
         batch_loss_sum, batch_weight_sum = masked_bce_terms(logits, batch["label"], batch["weight"])
         loss = batch_loss_sum / batch_weight_sum.clamp_min(torch.finfo(torch.float32).tiny)  # = masked_bce
@@ -193,12 +208,13 @@ def train_epoch(
     return seen, (loss_sum / weight_sum if weight_sum > 0 else None)
 
 
-def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str) -> dict[str, Any]:
+def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str, device: str = "cpu") -> dict[str, Any]:
     """Loss, masked accuracy and IoU on labels, IoU / precision / recall against ground truth."""
     counts = SegmentationCounts()
     model.eval()
-    with torch.inference_mode(), autocast(dtype):
+    with torch.inference_mode(), autocast(dtype, device):
         for batch in batched(frame_loader(dataset, config.workers), config.batch_size):
+            batch = to_device(batch, device)
             logits = model(batch["rgbd"].contiguous(memory_format=torch.channels_last))
             counts.update(logits, batch["label"], batch["weight"], batch["gt"])
     model.train()
@@ -225,9 +241,13 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
 
 
 def _interned(obj: Any) -> Any:
-    """``obj`` with every string interned. Pickle writes a repeated object as a back-reference,
-    keyed by identity: without this, equal strings loaded from a checkpoint on resume and
-    built fresh by an uninterrupted run would give the same content in different bytes."""
+    """``obj`` with every string interned and every tensor on the CPU. Pickle writes a repeated
+    object as a back-reference, keyed by identity: without this, equal strings loaded from a
+    checkpoint on resume and built fresh by an uninterrupted run would give the same content in
+    different bytes. CPU tensors: a checkpoint trained on CUDA loads anywhere (``.cpu()`` of a
+    CPU tensor is the tensor itself, so CPU checkpoints keep their bytes)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
     if isinstance(obj, str):
         return sys.intern(obj)
     if isinstance(obj, dict):
@@ -297,7 +317,11 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
         except ModelError as exc:
             raise TrainError(str(exc)) from None
         check_resumable(ckpt, last_path, config, input_size, maps)
-    dtype = resolve_dtype(config.dtype)
+    try:
+        device = resolve_device(config.device)
+    except ModelError as exc:
+        raise TrainError(str(exc)) from None
+    dtype = resolve_dtype(config.dtype, device)
 
     # Model: weights from the seed, or from the checkpoint.
     torch.manual_seed(config.seed)
@@ -309,7 +333,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     else:
         train_frames = int(ckpt["train_frames"])
         model = model_from_checkpoint(ckpt).train()
-    model = model.to(memory_format=torch.channels_last)
+    model = model.to(device, memory_format=torch.channels_last)
 
     # Optimiser and a per-step schedule over the whole run.
     steps_per_epoch = math.ceil(train_frames / config.batch_size)
@@ -355,9 +379,9 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
                 progress.update(task, advance=1, rate=f"loss {loss:.4f}  {rate:.0f} samples/s")
 
             batches = batched(frame_loader(train_set, config.workers), config.batch_size)
-            seen, train_loss = train_epoch(model, optimizer, scheduler, batches, flips if config.hflip else None, dtype, on_step)
+            seen, train_loss = train_epoch(model, optimizer, scheduler, batches, flips if config.hflip else None, dtype, on_step, device)
             train_seconds = time.perf_counter() - epoch_start
-            val = validate_model(model, val_set, config, dtype)
+            val = validate_model(model, val_set, config, dtype, device)
             val_loss = math.inf if val["loss"] is None else val["loss"]
             improved = val_loss < best_loss or not history  # the first epoch always gives a best.pt
             best_loss = min(best_loss, val_loss)
@@ -393,6 +417,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     best = min(history, key=lambda r: math.inf if r["val_loss"] is None else r["val_loss"]) if history else None
     return {
         "arch": config.arch,
+        "device": device,
         "dtype": dtype,
         "parameters": count_parameters(model),
         "input_size": input_size,
@@ -408,19 +433,24 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     }
 
 
-def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 0) -> dict[str, Any]:
+def evaluate_checkpoint(
+    model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 0, device: str = "auto"
+) -> dict[str, Any]:
     """Segmentation metrics of a checkpoint on a dataset's frames (e.g. one collected on test maps).
 
-    maps: which map seeds to use (default: every map of the dataset).
+    maps: which map seeds to use (default: every map of the dataset); device: auto, cpu or cuda.
     """
     try:
-        model = model_from_checkpoint(read_checkpoint(model_path)).to(memory_format=torch.channels_last)
+        resolved = resolve_device(device)
+        model = model_from_checkpoint(read_checkpoint(model_path)).to(resolved, memory_format=torch.channels_last)
     except ModelError as exc:
         raise TrainError(str(exc)) from None
     info = open_dataset(dataset_dir)
     chosen = sorted(info.map_seeds) if maps is None else sorted(maps)
     config = TrainConfig(arch=model.arch, batch_size=batch_size, workers=workers)
-    metrics = validate_model(model, ShardDataset(dataset_dir, maps=chosen, shuffle=False, seed=0), config, resolve_dtype("auto"))
+    dataset = ShardDataset(dataset_dir, maps=chosen, shuffle=False, seed=0)
+    metrics = validate_model(model, dataset, config, resolve_dtype("auto", resolved), resolved)
+
     return {"checkpoint": str(model_path), "dataset": str(dataset_dir), "maps": chosen, **metrics}
 
 
