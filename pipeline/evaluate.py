@@ -417,6 +417,14 @@ def evaluate(
         from l2m.models.inference import read_checkpoint
 
         read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
+        if ray is None:  # the units run on this machine: a device it lacks fails now, not in every unit
+            from l2m.models import ModelError, resolve_device
+
+            try:
+                resolve_device(config.device)
+            except ModelError as exc:
+                raise EvaluateError(str(exc)) from None
+
     model = None if model_path is None else str(model_path)
     units = plan_units(config, model, out)
     results, failed = [], []
