@@ -64,7 +64,7 @@ def ray_connection(address: str, num_cpus: int | None = None, **init: Any) -> It
     else:
         try:
             ray.init(address=address, logging_level=logging.WARNING)
-        except ConnectionError as exc:
+        except Exception as exc:  # noqa: BLE001 - ConnectionError, or a GCS timeout as RuntimeError: all one line
             raise ExecutorError(f"cannot join the Ray cluster at {address}: {describe(exc)}") from None
     try:
         yield ray
