@@ -31,6 +31,8 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
+
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -159,7 +161,7 @@ def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
     return int(np.random.SeedSequence([config.seed, map_seed, run]).generate_state(1)[0])
 
 
-_MODELS: dict[tuple[str, str], Any] = {}  # (checkpoint path, device) -> loaded network, one per worker process
+_MODELS: dict[tuple, Any] = {}  # (checkpoint path, its mtime and size, device) -> loaded network, per process
 
 
 def _model(path: str, device: str):
@@ -168,8 +170,12 @@ def _model(path: str, device: str):
     Inference in an episode is one frame at a time, interleaved with the sim:
     one torch thread per worker process is fastest on the CPU (two threads on
     two busy cores were measured 20x slower at batch 1 from oversubscription).
+    A Ray worker (or this process, with one worker) outlives a run: a checkpoint
+    rewritten at the same path since is loaded again.
     """
-    if (path, device) not in _MODELS:
+    stat = os.stat(path)
+    key = (path, stat.st_mtime_ns, stat.st_size, device)
+    if key not in _MODELS:
         import torch  # only where a model is used
         from l2m.models import ModelError, resolve_device
         from l2m.models.inference import load_model
@@ -179,8 +185,8 @@ def _model(path: str, device: str):
         except ModelError as exc:
             raise EvaluateError(str(exc)) from None
         torch.set_num_threads(1)
-        _MODELS[path, device] = load_model(path, fuse=True, device=resolved)
-    return _MODELS[path, device]
+        _MODELS[key] = load_model(path, fuse=True, device=resolved)
+    return _MODELS[key]
 
 
 def model_affordance(path: str, device: str = "auto"):

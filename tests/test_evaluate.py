@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -128,3 +129,17 @@ def test_bad_settings_are_refused_in_one_line(tmp_path):
         evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
     with pytest.raises(Exception, match="no such checkpoint"):
         evaluate(EvalConfig(maps="1000"), tmp_path / "missing.pt", tmp_path, quiet=True)
+
+
+def test_a_checkpoint_rewritten_at_the_same_path_is_loaded_again(tmp_path):
+    from l2m.pipeline.evaluate import model_affordance
+
+    path = tmp_path / "model.pt"
+    frame = np.random.default_rng(0).random((48, 64, 4), dtype=np.float32)
+    predictions = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        torch.save({"format": CHECKPOINT_FORMAT, "arch": "unet-small", "input_size": [64, 48], "model": build_model("unet-small").state_dict(), "epoch": 0}, path)
+        os.utime(path, ns=(seed * 10**9, seed * 10**9))  # two writes within one clock tick would share an mtime
+        predictions.append(model_affordance(str(path), "cpu")(frame))
+    assert not np.array_equal(predictions[0], predictions[1]), "the first checkpoint's network was reused"
