@@ -52,10 +52,6 @@ def collect(
         report = run_collect(config, out, quiet=quiet)
     except (CollectError, DatasetError, ExecutorError, OSError) as exc:
         fail(str(exc))
-    if report["failed"]:
-        for item in report["failed"] if quiet else ():
-            typer.echo(f"error: {out / item['file']}: {item['error']}", err=True)
-        fail(f"{len(report['failed'])} of {len(report['files'])} files failed after retries (run again to redo them): {', '.join(item['file'] for item in report['failed'])}")
     typer.echo(
         f"collected {report['walks']} walks, {report['frames']} frames ({report['damage_events']} damage events, "
         f"{report['bumps']} bumps) in {len(report['files'])} files under {out} "
@@ -251,17 +247,21 @@ def view(
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
     workers: int = typer.Option(2, help="processes for collect, label and evaluate"),
+    ray: str = typer.Option(None, "--ray", help="run their units as Ray tasks: local (start Ray here), auto (join the running cluster) or HOST:PORT; needs pip install '.[ray]'"),
     quiet: bool = typer.Option(False, help="no progress bars"),
 ) -> None:
     """Run the whole pipeline on small defaults (collect, label, train, evaluate; resumable) and print the headline."""
     from dataclasses import replace
 
+    from l2m.pipeline.collect import CollectError
     from l2m.pipeline.demo import DemoConfig, DemoError, headline_table
     from l2m.pipeline.demo import demo as run_demo
+    from l2m.pipeline.executor import ExecutorError
 
     try:
-        result = run_demo(replace(DemoConfig(), workers=workers), out, quiet=quiet, say=typer.echo)
-    except (DemoError, ValueError, OSError) as exc:
+        result = run_demo(replace(DemoConfig(), workers=workers, ray=ray), out, quiet=quiet, say=typer.echo)
+    except (DemoError, CollectError, ExecutorError, ValueError, OSError) as exc:
+
         fail(str(exc))
     typer.echo(f"\nreport: {result['report_md']}\n")
     typer.echo(headline_table(result["report_md"]))

@@ -227,8 +227,9 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
 
     Finished files are skipped, so calling it again resumes an interrupted run.
-    A unit that fails every attempt is listed under ``failed`` (the others are
-    written); the caller decides the exit status, and a re-run collects only it.
+    Units that fail every attempt are listed under ``failed`` in the report and
+    named in a :class:`CollectError` raised once the others are written; a re-run
+    collects only them.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -260,7 +261,8 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         for unit, counts in run_units(collect_unit, todo, config.workers, ray=config.ray):
             if isinstance(counts, UnitFailure):
                 failed.append({"file": Path(unit.path).name, "error": counts.error, "attempts": counts.attempts})
-                progress.console.print(f"error: {unit.path}: {counts.error}", markup=False, highlight=False, soft_wrap=True)
+                if not quiet:  # as it happens; the CollectError at the end names them all
+                    progress.console.print(f"error: {unit.path}: {counts.error}", markup=False, highlight=False, soft_wrap=True)
                 continue
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
@@ -285,4 +287,10 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
     }
     write_json_atomic(out_dir / REPORT_NAME, report)
+    if failed:
+        raise CollectError(
+            f"{len(failed)} of {len(units)} files failed after retries (the others are written; run again to redo them): "
+            + "; ".join(f"{out_dir / f['file']}: {f['error']}" for f in report["failed"])
+        )
     return report
+

@@ -39,6 +39,7 @@ class DemoConfig:
         default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
     )
     workers: int = 2  # processes for collect, label and evaluate
+    ray: str | None = None  # or their units as Ray tasks: local, auto or a cluster address (execution only)
 
 
 def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=print) -> dict[str, Any]:
@@ -51,12 +52,12 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    collected = collect(replace(config.collect, workers=config.workers), logs, quiet=quiet)
+    collected = collect(replace(config.collect, workers=config.workers, ray=config.ray), logs, quiet=quiet)
     seconds["collect"] = time.perf_counter() - t0
     say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
 
     t0 = time.perf_counter()
-    labelled = label(config.label, logs, dataset, workers=config.workers, quiet=quiet)
+    labelled = label(config.label, logs, dataset, workers=config.workers, ray=config.ray, quiet=quiet)
     seconds["label"] = time.perf_counter() - t0
     if labelled.get("failed"):
         raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
@@ -68,7 +69,8 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
 
     t0 = time.perf_counter()
-    report = evaluate(config.evaluate, model / "best.pt", evaluation, workers=config.workers, quiet=quiet)
+    report = evaluate(config.evaluate, model / "best.pt", evaluation, workers=config.workers, ray=config.ray, quiet=quiet)
+
     seconds["evaluate"] = time.perf_counter() - t0
     say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
     return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}

@@ -7,6 +7,7 @@ so ``--ray local`` inside this process joins it instead of starting another.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -18,7 +19,7 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install '.[ray]'")
 
-from l2m.pipeline.collect import CollectConfig, collect  # noqa: E402
+from l2m.pipeline.collect import CollectConfig, CollectError, collect  # noqa: E402
 from l2m.pipeline.evaluate import EvalConfig, evaluate  # noqa: E402
 from l2m.pipeline.executor import UnitFailure, run_units  # noqa: E402
 from l2m.pipeline.ray_executor import ray_connection  # noqa: E402
@@ -141,7 +142,9 @@ def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray
     config = CollectConfig(maps="0", walks_per_map=6, walks_per_file=2, resolution="64x48", ray="local")
     blocked = tmp_path / "m0000-w0002-0003.mcap"
     blocked.mkdir()  # a directory where the log goes: its rename fails on every attempt
-    report = collect(config, tmp_path, quiet=True)
+    with pytest.raises(CollectError, match=rf"^1 of 3 files failed after retries .*: {tmp_path / blocked.name}: IsADirectoryError"):
+        collect(config, tmp_path, quiet=True)
+    report = json.loads((tmp_path / "collect.json").read_text())
     assert [f["file"] for f in report["failed"]] == [blocked.name]
     assert report["failed"][0]["error"].startswith("IsADirectoryError") and report["failed"][0]["attempts"] == 3
     assert report["files_written"] == 2 and sorted(p.name for p in tmp_path.glob("*.mcap") if p.is_file()) == [
@@ -150,7 +153,8 @@ def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray
     ]
     result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "6", "--walks-per-file", "2", "--resolution", "64x48",
                                           "--quiet", "--ray", "local", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and "1 of 3 files failed after retries" in result.output and blocked.name in result.output
+    assert result.exit_code == 2 and result.output.startswith("error: 1 of 3 files failed after retries") and blocked.name in result.output
+    assert len(result.output.splitlines()) == 1
 
     blocked.rmdir()
     written = {p: p.stat().st_mtime_ns for p in tmp_path.glob("*.mcap")}
