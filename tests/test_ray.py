@@ -153,8 +153,9 @@ def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray
     ]
     result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "6", "--walks-per-file", "2", "--resolution", "64x48",
                                           "--quiet", "--ray", "local", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and result.output.startswith("error: 1 of 3 files failed after retries") and blocked.name in result.output
-    assert len(result.output.splitlines()) == 1
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]  # Ray forwards its workers' logs here too
+    assert result.exit_code == 2 and len(errors) == 1, result.output
+    assert errors[0].startswith("error: 1 of 3 files failed after retries") and blocked.name in errors[0]
 
     blocked.rmdir()
     written = {p: p.stat().st_mtime_ns for p in tmp_path.glob("*.mcap")}
