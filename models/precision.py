@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import torch
 
+from .spec import DEVICES, DTYPES
 from .unet import IN_CHANNELS, ModelError
-
-DTYPES = ("auto", "bf16", "fp32")
-DEVICES = ("auto", "cpu", "cuda")
 
 
 def resolve_device(requested: str = "auto") -> str:

@@ -24,6 +24,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import TypeVar
 
+from l2m.errors import L2MError
+
 U = TypeVar("U")
 R = TypeVar("R")
 
@@ -32,7 +34,7 @@ PARENT_POLL_S = 0.2  # how soon a worker notices that the process that started i
 RAY_MODES = ("local", "auto")  # start a one-machine Ray instance here / join the running cluster
 
 
-class ExecutorError(Exception):
+class ExecutorError(L2MError):
     """The units cannot be run as asked (Ray missing, a bad address); one line."""
 
 
@@ -52,8 +54,8 @@ def describe(exc: BaseException) -> str:
 
 
 def ray_address_problem(address: str | None) -> str | None:
-    """Why ``address`` is not a Ray setting (None, local, auto, host:port or ray://host:port), or None."""
-    if address is None or address in RAY_MODES or address.startswith("ray://") or ":" in address:
+    """Why ``address`` is not a Ray setting ("" or None: local processes; local, auto, host:port, ray://host:port), or None."""
+    if not address or address in RAY_MODES or address.startswith("ray://") or ":" in address:
         return None
     return f"ray must be local, auto, HOST:PORT or ray://HOST:PORT, got {address!r}"
 
@@ -86,7 +88,7 @@ def run_units(
     """Run ``fn`` over ``units``; yield ``(unit, result)`` as each finishes, in completion order.
 
     ``result`` is ``fn(unit)``, or a :class:`UnitFailure` once the unit has failed
-    ``1 + retries`` times. ``ray=None`` runs locally: ``workers <= 1`` in this
+    ``1 + retries`` times. ``ray`` empty (or None) runs locally: ``workers <= 1`` in this
     process (easy to debug, no pickling), else in a pool of ``workers`` processes
     started with ``spawn`` (safe next to torch's threads) that exit on their own
     within ``PARENT_POLL_S`` if this process is killed. ``ray`` set runs the units
@@ -98,7 +100,7 @@ def run_units(
     problem = ray_address_problem(ray)
     if problem:
         raise ExecutorError(problem)
-    if ray is not None:
+    if ray:
         from .ray_executor import run_on_ray
 
         yield from run_on_ray(fn, units, ray, workers=workers, retries=retries)

@@ -44,18 +44,16 @@ def test_a_failing_unit_is_retried_then_comes_back_as_a_failure_beside_the_other
     assert {name: (tmp_path / name).read_text() for name in results} == {"a": "1", "flaky": "2", "bad": "2", "b": "1"}
 
 
-def test_ray_without_the_extra_fails_in_one_line_naming_the_install(monkeypatch, tmp_path):
+def test_ray_without_the_extra_fails_in_one_line_naming_the_install(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError, as where it is not installed
     with pytest.raises(ExecutorError, match=r"^--ray needs Ray, which is not installed here: pip install '\.\[ray\]'$"):
         list(run_units(_square, [1, 2], ray="local"))
-    from typer.testing import CliRunner
+    from l2m.cli import main
 
-    sys.path.insert(0, str(REPO))
-    import cli
-
-    result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "1", "--out", str(tmp_path), "--ray", "local", "--quiet"])
-    assert result.exit_code == 2
-    assert result.output == "error: --ray needs Ray, which is not installed here: pip install '.[ray]'\n"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["collect", "--maps", "0", "--walks-per-map", "1", "--out", str(tmp_path), "--ray", "local", "--quiet"])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == "error: --ray needs Ray, which is not installed here: pip install '.[ray]'\n"
 
 
 def test_a_bad_ray_address_is_refused_in_the_config():

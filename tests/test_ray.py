@@ -7,6 +7,7 @@ so ``--ray local`` inside this process joins it instead of starting another.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -23,11 +24,18 @@ from l2m.pipeline.collect import CollectConfig, CollectError, collect  # noqa: E
 from l2m.pipeline.evaluate import EvalConfig, evaluate  # noqa: E402
 from l2m.pipeline.executor import UnitFailure, run_units  # noqa: E402
 from l2m.pipeline.ray_executor import ray_connection  # noqa: E402
-from typer.testing import CliRunner  # noqa: E402
+from l2m.cli import main  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-import cli  # noqa: E402
+
+def run_cli(argv: list[str], capsys) -> tuple[int, list[str]]:
+    """The command line in this process (so ``--ray local`` joins the module's instance): exit code, ``error:`` lines.
+
+    Ray forwards its workers' logs to this process's output too; only the ``error:`` lines are the command's.
+    """
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    captured = capsys.readouterr()
+    return exit_info.value.code, [line for line in (captured.out + captured.err).splitlines() if line.startswith("error:")]
 
 
 def _descendants(*roots: int) -> set[int]:
@@ -80,16 +88,13 @@ def _files(root: Path, pattern: str) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob(pattern))}
 
 
-def test_collect_and_label_with_ray_local_give_the_bytes_of_two_workers(ray_instance, tmp_path):
-    runner = CliRunner()
+def test_collect_and_label_with_ray_local_give_the_bytes_of_two_workers(ray_instance, tmp_path, capsys):
     collect_args = ["collect", "--maps", "0-1", "--walks-per-map", "4", "--walks-per-file", "2", "--resolution", "64x48", "--quiet"]
     outputs = {}
     for mode, execution in (("workers", ["--workers", "2"]), ("ray", ["--ray", "local"])):
         logs, dataset = tmp_path / mode / "logs", tmp_path / mode / "dataset"
-        result = runner.invoke(cli.app, [*collect_args, "--out", str(logs), *execution])
-        assert result.exit_code == 0, result.output
-        result = runner.invoke(cli.app, ["label", "--logs", str(logs), "--out", str(dataset), "--quiet", *execution])
-        assert result.exit_code == 0, result.output
+        assert run_cli([*collect_args, "--out", str(logs), *execution], capsys) == (0, [])
+        assert run_cli(["label", "--logs", str(logs), "--out", str(dataset), "--quiet", *execution], capsys) == (0, [])
         outputs[mode] = (_files(logs, "*.mcap"), _files(dataset, "*.parquet"), (dataset / "manifest.json").read_bytes())
     logs, shards, _ = outputs["workers"]
     assert len(logs) == 4 and len(shards) == 4
@@ -109,7 +114,7 @@ def test_evaluate_on_ray_gives_the_bytes_of_one_process(ray_instance, tmp_path):
         exploration_steps=20, navigation_steps=20, coverage_every=5, segmentation_frames=3, resolution="64x48", costmap_every=5, device="cpu",
     )
     evaluate(config, model, tmp_path / "local", quiet=True)
-    evaluate(config, model, tmp_path / "ray", ray="local", quiet=True)
+    evaluate(dataclasses.replace(config, ray="local"), model, tmp_path / "ray", quiet=True)
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     for pattern in ("*.json", "*.mcap", "report.md"):
         expected = _files(local, pattern)
@@ -138,7 +143,7 @@ def test_a_failing_task_is_retried_then_reported_while_the_others_finish(ray_ins
     assert attempts == {"a": 1, "flaky": 2, "bad": 3, "b": 1}
 
 
-def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray_instance, tmp_path):
+def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray_instance, tmp_path, capsys):
     config = CollectConfig(maps="0", walks_per_map=6, walks_per_file=2, resolution="64x48", ray="local")
     blocked = tmp_path / "m0000-w0002-0003.mcap"
     blocked.mkdir()  # a directory where the log goes: its rename fails on every attempt
@@ -151,10 +156,9 @@ def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray
         "m0000-w0000-0001.mcap",
         "m0000-w0004-0005.mcap",
     ]
-    result = CliRunner().invoke(cli.app, ["collect", "--maps", "0", "--walks-per-map", "6", "--walks-per-file", "2", "--resolution", "64x48",
-                                          "--quiet", "--ray", "local", "--out", str(tmp_path)])
-    errors = [line for line in result.output.splitlines() if line.startswith("error:")]  # Ray forwards its workers' logs here too
-    assert result.exit_code == 2 and len(errors) == 1, result.output
+    code, errors = run_cli(["collect", "--maps", "0", "--walks-per-map", "6", "--walks-per-file", "2", "--resolution", "64x48",
+                            "--quiet", "--ray", "local", "--out", str(tmp_path)], capsys)
+    assert code == 2 and len(errors) == 1, errors
     assert errors[0].startswith("error: 1 of 3 files failed after retries") and blocked.name in errors[0]
 
     blocked.rmdir()
