@@ -296,4 +296,3 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
             + "; ".join(f"{out_dir / f['file']}: {f['error']}" for f in report["failed"])
         )
     return report
-
