@@ -1,4 +1,4 @@
-"""Command line for the affordance-map pipeline: collect | label | train | evaluate (and view, inspect, demo).
+"""Command line for the affordance-map pipeline: collect | label | train | evaluate (and play, view, inspect, demo).
 
 Each command parses its options and calls one library function in ``l2m.pipeline``.
 A stage's options are generated from its config dataclass (:mod:`l2m.options`),
@@ -20,6 +20,7 @@ from l2m.pipeline.collect import CollectConfig
 from l2m.pipeline.demo import DemoConfig
 from l2m.pipeline.evaluate import EvalConfig
 from l2m.pipeline.labels.backproject import LabelConfig
+from l2m.pipeline.play import PlayConfig
 from l2m.pipeline.train_config import TrainConfig
 
 try:  # typer >= 0.20 carries its own copy of click
@@ -38,6 +39,10 @@ app = typer.Typer(
 )
 
 QUIET = typer.Option(False, "--quiet", help="no progress bar")
+LIVE_HELP = (
+    "stream to Foxglove (Open connection -> ws://localhost:PORT): PORT alone serves 127.0.0.1 (this machine only); "
+    "HOST:PORT with 0.0.0.0 or a LAN address shows it to your network, an explicit choice"
+)
 
 
 @app.command()
@@ -117,6 +122,8 @@ def train(
 def evaluate(
     model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
+    live: str = typer.Option(None, "--live", metavar="[HOST:]PORT", help=LIVE_HELP + "; one episode at a time (--workers 1)"),
+    human: Path = typer.Option(None, "--human", help="a `play --out` directory: its results join the report as human rows"),
     quiet: bool = QUIET,
     *,
     config: EvalConfig,
@@ -124,7 +131,7 @@ def evaluate(
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.pipeline.evaluate import evaluate as run_evaluate
 
-    report = run_evaluate(config, model, out, quiet=quiet)
+    report = run_evaluate(config, model, out, quiet=quiet, live=live, human=human)
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     seg = report["segmentation"].get("all")
     for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
@@ -132,6 +139,27 @@ def evaluate(
         typer.echo(f"  {key}: {'n/a' if value is None else f'{value:.2f}'}")
     if seg:
         typer.echo(f"  segmentation IoU (non-navigable): {seg['iou']:.3f} (precision {seg['precision']:.3f}, recall {seg['recall']:.3f})")
+
+
+@app.command()
+@with_config(PlayConfig)
+def play(
+    out: Path = typer.Option(Path("runs/human"), "--out", help="directory: episodes/ (result JSON, .actions) and replays/, as evaluate's"),
+    live: str = typer.Option(None, "--live", metavar="[HOST:]PORT", help=LIVE_HELP + "; play streams no ground truth"),
+    actions: Path = typer.Option(None, "--actions", help="drive from this file, one of forward/left/right a line (the scripted human)"),
+    *,
+    config: PlayConfig,
+) -> None:
+    """Drive the agent yourself (the human baseline): Foxglove's Teleop panel, the keyboard (w/a/d, x ends), or an action file."""
+    from l2m.pipeline.play import play as run_play
+
+    result = run_play(config, out, live=live, actions_file=actions, say=typer.echo)
+    human = result["human"]
+    outcome = f"explored {result['explored_area']:.1f} m²" if config.task == "exploration" else f"reached: {result['reached']}"
+    typer.echo(
+        f"{result['agent']}: {human['commands']} commands ({human['ended']}), {outcome}, damage {result['damage']:.0f}; "
+        f"ignored client messages: {human['rejected'] or 'none'}"
+    )
 
 
 @app.command()

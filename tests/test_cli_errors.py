@@ -68,8 +68,16 @@ CASES = {
     "view no frames": ["view", "--dataset", "bad/dataset", "--frames", "0"],
     "demo no workers": ["demo", "--workers", "0"],
     "demo out is a file": ["demo", "--out", "bad/a-file"],
+    "play bad task": ["play", "--task", "flying", "--actions", "bad/a-file"],
+    "play bad resolution": ["play", "--resolution", "9x", "--actions", "bad/a-file"],
+    "play garbage actions": ["play", "--actions", "bad/a-file"],
+    "play missing actions": ["play", "--actions", "bad/missing.txt"],
+    "play bad live address": ["play", "--live", "localhost:http"],
+    "play nothing to play with": ["play"],
+    "evaluate live with workers": ["evaluate", "--maps", "1000", "--tasks", "exploration", "--exploration-agents", "random", "--live", "0", "--workers", "2"],
+    "evaluate missing human": ["evaluate", "--maps", "1000", "--tasks", "exploration", "--exploration-agents", "random", "--human", "bad/missing"],
 }
-WRITES = {"collect", "label", "train", "evaluate", "view", "demo"}  # the commands with an --out
+WRITES = {"collect", "label", "train", "evaluate", "view", "demo", "play"}  # the commands with an --out
 
 
 @pytest.mark.parametrize("argv", CASES.values(), ids=CASES.keys())
