@@ -174,7 +174,7 @@ def keyboard(commands: CommandQueue, turn_and_move: bool):
                 elif key in keys:
                     commands.offer(keys[key])
 
-    tty.setcbreak(fd)
+    tty.setcbreak(fd, termios.TCSANOW)  # TCSANOW keeps keys typed while the episode was starting (TCSAFLUSH would drop them)
     thread = threading.Thread(target=run, name="keyboard", daemon=True)
     thread.start()
     try:
