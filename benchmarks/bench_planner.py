@@ -4,7 +4,7 @@
 
 - ``astar``: one re-plan (inflation, A*, smoothing) corner to corner on a
   256² and a 512² cost map of rooms, doorways and hazard blobs, half of it
-  unknown; median over repeats. Target (DESIGN.md §11): <= 25 ms at 512².
+  unknown; median over repeats. Target (docs/design.md §11): <= 25 ms at 512².
 - ``frontier``: one frontier selection from scratch (detection, clustering,
   A* to the chosen goal) on a 512² map with a partly explored area.
 - ``exploration``: seconds for one ``--episode-steps`` episode on test map 1000
@@ -29,7 +29,6 @@ from l2m.pipeline.nav.agents import AgentConfig, make_agent
 from l2m.pipeline.nav.frontier import FrontierExplorer
 from l2m.pipeline.nav.mapping import GlobalMap, MapConfig
 from l2m.pipeline.nav.planning import PlannerConfig, inflate, plan_path
-from l2m.pipeline.nav.scan_matcher import ScanMatcherConfig
 
 CELL = 0.125
 
@@ -120,7 +119,7 @@ def bench_episode(name: str, steps: int, model_path: str | None, scan_matcher: b
             affordance = model_affordance(model_path)  # as evaluate runs it: batch norm fused, one torch thread
         else:
             affordance = lambda rgbd: np.zeros(rgbd.shape[:2], np.float32)  # noqa: E731
-    config = AgentConfig(scan_matcher=ScanMatcherConfig() if scan_matcher else None)
+    config = AgentConfig(scan_matching=scan_matcher)
     agent = make_agent(name, affordance=affordance, seed=0, config=config)
     obs, _ = env.reset(seed=0)
     agent.reset(env.camera, obs.odometry)

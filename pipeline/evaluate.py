@@ -1,4 +1,4 @@
-"""evaluate: the planner stack with and without affordance maps, on held-out maps (DESIGN.md §9).
+"""evaluate: the planner stack with and without affordance maps, on held-out maps (docs/design.md §9).
 
     report = evaluate(EvalConfig(), "runs/train/best.pt", "runs/eval")
 
@@ -23,42 +23,55 @@ through :func:`~l2m.pipeline.executor.run_units`:
 
 Maps are split hazard-dense / hazard-sparse by ``l2m.sim.mapgen.hazard_split``.
 Each unit writes its result JSON (and, for episodes, an MCAP replay with the
-/nav/ topics) atomically; the JSON is the completion mark, so a re-run skips
-finished units. The scorer reads ground truth; the agents never do.
+/nav/ topics) atomically; the JSON is the completion mark and holds the unit's
+recipe (:attr:`Unit.recipe`: the EvalConfig but the fields that only choose
+units, the checkpoint's sha256 where the unit runs the model, the result
+version). A re-run skips the finished units whose recipe matches and refuses,
+before running anything, a result recorded with another recipe (``overwrite``
+recomputes it). The scorer reads ground truth; the agents never do.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
+import os
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyastar2d
+from l2m.datasets.encoding import rgbd_input
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.replay_log import ReplayWriter
 from l2m.datasets.walk_log import WalkEvent
+from l2m.errors import ConfigError, L2MError, invalid
+from l2m.models.spec import DEVICES
+from l2m.datasets.manifest import sha256_file
+from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import GRID_RES, LAVA_DAMAGE, Floor
 
-from .executor import run_units
+from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
 from .nav.mapping import GlobalMap
 from .nav.planning import PlannerConfig, smooth_path
 from .progress import stage_progress
+from .stage import execution, is_done, recipe_of, selection
 from .views.report import aggregate, write_markdown, write_plots
 
 TASKS = ("exploration", "navigation", "segmentation")
+RESULT_VERSION = 1  # of the episode protocol and the result JSON: bump it when either changes
 
 
-class EvaluateError(ValueError):
+class EvaluateError(L2MError):
     """A bad evaluation setting or input (one line, naming the problem)."""
 
 
@@ -66,18 +79,18 @@ class EvaluateError(ValueError):
 class EvalConfig:
     """Every figure of the protocol. Episodes depend only on this, the map and the model."""
 
-    maps: str = "test"  # map spec: test, train, A-B or A,B,C
-    tasks: tuple[str, ...] = TASKS
-    runs: int = 5  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
-    exploration_agents: tuple[str, ...] = ("random", "frontier", "frontier+affordance", "frontier-depth")
+    maps: str = selection("test")  # map spec: test, train, A-B or A,B,C
+    tasks: tuple[str, ...] = selection(TASKS)  # exploration, navigation, segmentation
+    runs: int = selection(5)  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
+    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance", "frontier-depth"))  # agents run in exploration
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
     coverage_every: int = 10  # steps between samples of the explored-area curve
-    navigation_agents: tuple[str, ...] = ("nav", "nav-replan1", "nav+affordance", "nav-depth")
+    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance", "nav-depth"))  # agents run in navigation
     navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
     success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
     navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
-    damage_budgets: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, math.inf)
+    damage_budgets: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 150.0, 200.0, math.inf)  # the report's success-vs-damage curve
     segmentation_frames: int = 40  # frames per map, from random free poses
     resolution: str = "96x72"  # camera image size
     monsters: bool = True  # dynamic hazards on
@@ -87,12 +100,22 @@ class EvalConfig:
     costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
+    workers: int = execution(1)
+    ray: str = execution("")
+    threads: int = execution(1)  # one per process: at batch 1 two threads on two busy cores ran 20x slower
+    # Predictions differ across devices in the last bits, as across thread counts: like those, not part of the recipe.
+    device: str = execution("auto")
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = []
         try:
             parse_map_spec(self.maps)
         except MapSpecError as exc:
+            problems.append(str(exc))
+        try:
+            PinholeCamera.from_resolution(self.resolution)
+        except ConfigError as exc:
             problems.append(str(exc))
         bad_tasks = [t for t in self.tasks if t not in TASKS]
         if bad_tasks or not self.tasks:
@@ -104,16 +127,21 @@ class EvalConfig:
             not n.startswith("nav") for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*, navigation agents nav*")
-        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window"):
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window", "workers"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        if problems:
-            raise EvaluateError("invalid EvalConfig: " + "; ".join(problems))
+        if self.threads < 0:
+            problems.append(f"threads must be >= 0, got {self.threads}")
+        if self.device not in DEVICES:
+            problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
+        invalid("EvalConfig", problems)
 
     @property
     def env(self) -> EnvConfig:
-        w, h = (int(v) for v in self.resolution.lower().split("x"))
-        return EnvConfig(width=w, height=h, monsters=self.monsters)
+        camera = PinholeCamera.from_resolution(self.resolution)
+        return EnvConfig(width=camera.width, height=camera.height, monsters=self.monsters)
 
     def needs_model(self) -> bool:
         agents = (self.exploration_agents if "exploration" in self.tasks else ()) + (
@@ -122,9 +150,8 @@ class EvalConfig:
         return "segmentation" in self.tasks or any(a.endswith("+affordance") for a in agents)
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["damage_budgets"] = [b if math.isfinite(b) else "inf" for b in self.damage_budgets]
-        return out
+        """The recipe of the whole evaluation (JSON-able; without the execution fields)."""
+        return recipe_of(self)
 
 
 @dataclass(frozen=True)
@@ -138,10 +165,25 @@ class Unit:
     out_dir: str = ""
     model_path: str | None = None
     config: EvalConfig = field(default_factory=EvalConfig)
+    model_sha256: str | None = None
 
     @property
     def name(self) -> str:
         return f"m{self.map_seed:04d}-r{self.run:02d}"
+
+    @property
+    def uses_model(self) -> bool:
+        return self.task == "segmentation" or self.agent.endswith("+affordance")
+
+    @property
+    def recipe(self) -> dict[str, Any]:
+        """Every input of this unit's result: stored in it, compared on a re-run."""
+        return {
+            "stage": "evaluate",
+            "result_version": RESULT_VERSION,
+            "model_sha256": self.model_sha256 if self.uses_model else None,
+            "config": recipe_of(self.config, per_unit=True),
+        }
 
     def result_path(self) -> Path:
         return Path(self.out_dir) / "episodes" / self.task / (self.agent or "model") / f"{self.name}.json"
@@ -155,30 +197,40 @@ def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
     return int(np.random.SeedSequence([config.seed, map_seed, run]).generate_state(1)[0])
 
 
-_MODELS: dict[str, Any] = {}  # checkpoint path -> loaded network, one per worker process
+_MODELS: dict[tuple, Any] = {}  # (checkpoint path, its mtime and size, device) -> loaded network, per process
 
 
-def _model(path: str):
-    """The network of a checkpoint, loaded once per process, batch norm folded in for inference.
+def _model(path: str, threads: int = 1, device: str = "auto"):
+    """The network of a checkpoint on ``device`` (auto, cpu, cuda), loaded once per process, batch norm folded in.
 
-    Inference here is one frame at a time, interleaved with the sim: one torch
-    thread per worker process is fastest (two threads on two busy cores were
-    measured 20x slower at batch 1 from oversubscription).
+    Inference in an episode is one frame at a time, interleaved with the sim:
+    one torch thread per worker process is fastest on the CPU (two threads on
+    two busy cores were measured 20x slower at batch 1 from oversubscription).
+    A Ray worker (or this process, with one worker) outlives a run: a checkpoint
+    rewritten at the same path since is loaded again.
     """
-    if path not in _MODELS:
+    stat = os.stat(path)
+    key = (path, stat.st_mtime_ns, stat.st_size, device)
+    if key not in _MODELS:
         import torch  # only where a model is used
+        from l2m.models import ModelError, resolve_device
         from l2m.models.inference import load_model
 
-        torch.set_num_threads(1)
-        _MODELS[path] = load_model(path, fuse=True)
-    return _MODELS[path]
+        try:
+            resolved = resolve_device(device)
+        except ModelError as exc:
+            raise EvaluateError(str(exc)) from None
+        if threads:
+            torch.set_num_threads(threads)
+        _MODELS[key] = load_model(path, fuse=True, device=resolved)
+    return _MODELS[key]
 
 
-def model_affordance(path: str):
-    """The affordance callable of a checkpoint: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
+def model_affordance(path: str, threads: int = 1, device: str = "auto"):
+    """The affordance callable of a checkpoint on ``device``: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
     from l2m.models.inference import predict
 
-    model = _model(path)
+    model = _model(path, threads, device)
     return lambda rgbd: predict(model, rgbd)
 
 
@@ -203,108 +255,194 @@ def shortest_safe_path_length(world, start: tuple[float, float], goal: tuple[flo
     return float(np.hypot(*np.diff(pts, axis=0).T).sum() * GRID_RES)
 
 
-def run_unit(unit: Unit) -> dict[str, Any]:
-    """Run one unit unless its result exists; return the result (the executor's ``fn``)."""
+def stored_result(path: Path) -> dict[str, Any] | None:
+    """The result JSON at ``path``; None if there is none or it cannot be read (it is then recomputed)."""
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return result if isinstance(result, dict) else None
+
+
+def run_unit(unit: Unit, live=None) -> dict[str, Any]:
+    """Run one unit unless its result with the same recipe exists; return the result (the executor's ``fn``).
+
+    live: a :class:`~l2m.pipeline.live.LiveServer` that streams the episode's replay as it is written
+    """
     path = unit.result_path()
-    if path.exists():
-        return json.loads(path.read_text())
+    recipe = unit.recipe
+    stored = stored_result(path)
+    if stored is not None and stored.get("recipe") == recipe:
+        return stored
     if unit.task == "segmentation":
         result = _segmentation(unit)
     else:
-        result = _episode(unit)
+        result = _episode(unit, live)
+    result["recipe"] = recipe
     write_json_atomic(path, result)
     return result
 
 
-def _episode(unit: Unit) -> dict[str, Any]:
+def refuse_other_recipes(units: list[Unit], overwrite: bool) -> None:
+    """Raise ``RecipeMismatch`` for the first stored result with another recipe than its unit's (unless ``overwrite``)."""
+    for unit in units:
+        stored = stored_result(unit.result_path())
+        if stored is not None:
+            is_done(unit.result_path(), stored.get("recipe"), unit.recipe, overwrite=overwrite)
+
+
+class EpisodeScore:
+    """The scorer of one episode, from ground truth (the agent never reads it); every episode's result comes from here.
+
+    Coverage is the floor area [m²] the centre scanline has observed, on a map
+    built at the *true* pose; damage, bumps and distance travelled [m] are
+    summed per step; a navigation episode ends when the true pose comes within
+    ``success_radius`` of the goal, an exploration one when the damage reaches
+    ``exploration_max_damage``.
+    """
+
+    def __init__(self, config: EvalConfig, task: str, world, camera, info) -> None:
+        self.config, self.task, self.world, self.camera = config, task, world, camera
+        self.map = GlobalMap(config.agent.map, info.true_pose[:2])
+        self.damage, self.travelled, self.bumps = 0.0, 0.0, 0
+        self.damage_by_source = {"lava": 0.0, "monster": 0.0}  # the scorer's attribution, from ground truth
+        self.reached_at: int | None = None
+        self.damage_at_goal: float | None = None
+        self.true_pose = info.true_pose
+        self.curve: list[float] = []
+
+    def observe(self, obs, info, sample: bool) -> None:
+        """Add a frame's depth at the true pose; ``sample``: append the explored area to the coverage curve."""
+        self.map.integrate(obs.depth, info.true_pose, self.camera)
+        if sample:
+            self.curve.append(round(self.map.explored_area(), 3))
+
+    def moved(self, prev_pose, feedback, info, step: int) -> bool:
+        """Count one step's outcome (``step``: steps taken so far); True when the episode ends with it."""
+        self.travelled += math.hypot(info.true_pose[0] - prev_pose[0], info.true_pose[1] - prev_pose[1])
+        self.damage += feedback.damage
+        self.bumps += int(feedback.bump)
+        if feedback.damage > 0:
+            lava = LAVA_DAMAGE if "lava" in info.damage_source else 0.0
+            self.damage_by_source["lava"] += lava
+            self.damage_by_source["monster"] += feedback.damage - lava
+        self.true_pose = info.true_pose
+        gx, gy = self.world.nav_goal
+        if self.task == "navigation" and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= self.config.success_radius:
+            self.reached_at, self.damage_at_goal = step, self.damage
+            return True
+        return self.task == "exploration" and self.damage >= self.config.exploration_max_damage
+
+    def result(
+        self,
+        *,
+        agent: str,
+        map_seed: int,
+        run: int,
+        seed: int,
+        steps: int,
+        agent_map_area: float,
+        estimate: tuple[float, float, float] | None = None,
+        goal_estimate: tuple[float, float] | None = None,
+    ) -> dict[str, Any]:
+        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated).
+
+        ``estimate`` and ``goal_estimate``: where the agent believed it and its goal were at the end (world
+        frame [m]), for the failure accounting (drift); omitted for agents without a pose estimate.
+        """
+        result = {
+            "task": self.task,
+            "agent": agent,
+            "map_seed": map_seed,
+            "run": run,
+            "seed": seed,
+            "split": hazard_split(self.world),
+            "steps": steps,
+            "damage": round(self.damage, 3),
+            "bumps": self.bumps,
+            "explored_area": round(self.map.explored_area(), 3),
+            "agent_map_area": round(agent_map_area, 3),
+            "travelled": round(self.travelled, 3),
+            "damage_by_source": {k: round(v, 3) for k, v in self.damage_by_source.items()},
+        }
+        x, y = self.true_pose[:2]
+        if estimate is not None:
+            result["pose_error"] = round(math.hypot(estimate[0] - x, estimate[1] - y), 3)
+        if self.task == "navigation":
+            gx, gy = self.world.nav_goal
+            result["final_distance"] = round(math.hypot(gx - x, gy - y), 3)
+            if estimate is not None and goal_estimate is not None:
+                gap = math.hypot(goal_estimate[0] - estimate[0], goal_estimate[1] - estimate[1])
+                result["believed_arrived"] = gap <= self.config.agent.goal_tolerance
+            result |= {
+                "reached": self.reached_at is not None,
+                "reached_at": self.reached_at,
+                "damage_at_goal": None if self.damage_at_goal is None else round(self.damage_at_goal, 3),
+                "shortest_path": round(shortest_safe_path_length(self.world, self.world.start[:2], self.world.nav_goal), 3),
+            }
+        else:
+            result["coverage_curve"] = self.curve
+        return result
+
+
+def open_replay(stack: contextlib.ExitStack, unit: Unit, env: Env, world, seed: int, live=None, **extra) -> ReplayWriter:
+    """The unit's replay writer, written under a temporary name and renamed when ``stack`` closes cleanly."""
+    tmp = stack.enter_context(atomic_path(unit.replay_path()))
+    meta = {"task": unit.task, "agent": unit.agent, "run": unit.run, "seed": seed, "eval": unit.config.to_json()} | extra
+    if live is not None:
+        live.new_episode()
+    return stack.enter_context(ReplayWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=meta, world=world, mirror=live))
+
+
+def _episode(unit: Unit, live=None) -> dict[str, Any]:
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
+    affordance = model_affordance(unit.model_path, config.threads, config.device) if unit.agent.endswith("+affordance") else None
     agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
-    scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
+    score = EpisodeScore(config, unit.task, world, env.camera, info)
     steps = config.navigation_steps if navigation else config.exploration_steps
-    damage, travelled, bumps, reached_at, damage_at_goal, curve = 0.0, 0.0, 0, None, None, []
-    damage_by_source = {"lava": 0.0, "monster": 0.0}  # the scorer's attribution, from ground truth
     feedback = Feedback(0.0, False, config.env.health)
     with contextlib.ExitStack() as stack:
         recorder = None
         if config.replays:
-            tmp = stack.enter_context(atomic_path(unit.replay_path()))
-            meta = {"task": unit.task, "agent": unit.agent, "run": unit.run, "seed": seed, "eval": config.to_json()}
-            writer = stack.enter_context(ReplayWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=meta, world=world))
-            recorder = _Recorder(writer, config, (*world.nav_goal, 0.0) if navigation else None, unit.run)
+            writer = open_replay(stack, unit, env, world, seed, live)
+            recorder = EpisodeRecorder(writer, config, (*world.nav_goal, 0.0) if navigation else None, unit.run)
         for step in range(steps):
-            scorer.integrate(obs.depth, info.true_pose, env.camera)
-            if step % config.coverage_every == 0:
-                curve.append(round(scorer.explored_area(), 3))
+            score.observe(obs, info, sample=step % config.coverage_every == 0)
             action = agent.act(obs, feedback if step else None)
             if recorder is not None:
                 recorder.frame(step, obs, feedback, info, action, agent)
             prev = info.true_pose
             obs, feedback, info = env.step(action)
-            travelled += math.hypot(info.true_pose[0] - prev[0], info.true_pose[1] - prev[1])
-            damage += feedback.damage
-            bumps += int(feedback.bump)
-            if feedback.damage > 0:
-                lava = LAVA_DAMAGE if "lava" in info.damage_source else 0.0
-                damage_by_source["lava"] += lava
-                damage_by_source["monster"] += feedback.damage - lava
+            ended = score.moved(prev, feedback, info, step + 1)
             if recorder is not None:
                 recorder.events(step + 1, feedback)
-            gx, gy = world.nav_goal
-            if navigation and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= config.success_radius:
-                reached_at, damage_at_goal = step + 1, damage
-                break
-            if not navigation and damage >= config.exploration_max_damage:
+            if ended:
                 break
         last = step + 1
-        scorer.integrate(obs.depth, info.true_pose, env.camera)
+        score.observe(obs, info, sample=False)
         if recorder is not None:
-            recorder.finish(last, obs, feedback, info, agent, "reached" if reached_at is not None else "timeout")
-    result = {
-        "task": unit.task,
-        "agent": unit.agent,
-        "map_seed": unit.map_seed,
-        "run": unit.run,
-        "seed": seed,
-        "split": hazard_split(world),
-        "steps": last,
-        "damage": round(damage, 3),
-        "bumps": bumps,
-        "explored_area": round(scorer.explored_area(), 3),
-        "agent_map_area": round(agent.map.explored_area(), 3),
-        "travelled": round(travelled, 3),
-    }
-    x, y, _ = info.true_pose
-    result |= {
-        "damage_by_source": {k: round(v, 3) for k, v in damage_by_source.items()},
-        # What went wrong, for the failure accounting: where the agent thinks it is versus where it is.
-        "pose_error": round(math.hypot(agent.pose[0] - x, agent.pose[1] - y), 3),
-    }
-    if navigation:
-        gx, gy = world.nav_goal
-        result |= {
-            "final_distance": round(math.hypot(gx - x, gy - y), 3),
-            "believed_arrived": math.hypot(agent.goal[0] - agent.pose[0], agent.goal[1] - agent.pose[1]) <= config.agent.goal_tolerance,
-            "reached": reached_at is not None,
-            "reached_at": reached_at,
-            "damage_at_goal": None if damage_at_goal is None else round(damage_at_goal, 3),
-            "shortest_path": round(shortest_safe_path_length(world, world.start[:2], world.nav_goal), 3),
-        }
-    else:
-        result["coverage_curve"] = curve
-    return result
+            recorder.finish(last, obs, feedback, info, agent, "reached" if score.reached_at is not None else "timeout")
+    return score.result(
+        agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area(),
+        estimate=agent.pose, goal_estimate=agent.goal if navigation else None,
+    )  # fmt: skip
 
 
-class _Recorder:
+class EpisodeRecorder:
     """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at a re-plan at
-    most every ``costmap_every`` steps (and at the end), the events in between."""
+    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at the first frame,
+    at a re-plan at most every ``costmap_every`` steps (agents that never plan: every ``costmap_every``)
+    and at the end, the events in between.
+
+    A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
+    (the action); teleop shows the begun frame while the person decides.
+    """
 
     def __init__(self, writer: ReplayWriter, config: EvalConfig, goal: tuple | None, run: int) -> None:
         self.writer = writer
@@ -312,11 +450,13 @@ class _Recorder:
         self.writer.begin_walk(run, goal)
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
-        self._last_plan: object = None
+        self._last_plan: object = object()  # no plan seen yet: the first frame carries the whole map
+        self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
         if step % self.config.replay_every == 0:
-            self._write(step, obs, feedback, info, action, agent)
+            self.begin(step, obs, feedback, info, agent)
+            self.end(action)
 
     def events(self, step: int, feedback) -> None:
         if feedback.damage > 0:
@@ -325,15 +465,17 @@ class _Recorder:
             self._pending.append(WalkEvent(step, "bump"))
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
-        self._pending.append(WalkEvent(step, kind))
-        self._last_costmap, self._last_plan = -(10**9), object()  # the last frame carries the whole map
-        self._write(step, obs, feedback, info, None, agent)
+        """The last frame (cost map included), with the walk's end event ``kind``."""
+        self._last_costmap, self._last_plan = -(10**9), object()
+        self.begin(step, obs, feedback, info, agent)
+        self.end(None, kind)
 
-    def _write(self, step, obs, feedback, info, action, agent: MappingAgent) -> None:
+    def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
         grid = agent.map.grid
         max_cost = 1.0 + self.config.agent.map.hazard_cost
         costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
-        replanned = agent.path is not self._last_plan
+        # The whole map at a re-plan (an agent that never plans: on the interval alone), at most every costmap_every.
+        replanned = agent.path is None or agent.path is not self._last_plan
         full = replanned and step - self._last_costmap >= self.config.costmap_every
         if full:
             self._last_costmap, self._last_plan = step, agent.path
@@ -342,29 +484,39 @@ class _Recorder:
         self.writer.write_nav(
             path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full
         )
-        self.writer.write_frame(step, obs, feedback, info, action, self._pending)
+        self.writer.begin_frame(step, obs, feedback, info)
+        self._step = step
+
+    def end(self, action: int | None, end_kind: str | None = None) -> None:
+        """End the begun frame with ``action`` (None: the walk's last frame, with the event ``end_kind``)."""
+        if end_kind is not None:
+            self._pending.append(WalkEvent(self._step, end_kind))
+        self.writer.end_frame(action, self._pending)
         self._pending = []
 
 
 def _segmentation(unit: Unit) -> dict[str, Any]:
-    from l2m.models.inference import predict, rgbd_from_observation
+    from l2m.models.inference import predict
 
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
-    model = _model(unit.model_path)
+    model = _model(unit.model_path, config.threads, config.device)
     rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
-    tp = fp = fn = tn = 0
-    for k in range(config.segmentation_frames):
+    frames, truths = [], []
+    for _ in range(config.segmentation_frames):
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
         for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
             obs, _, info = env.step(int(rng.integers(3)))
-        pred = predict(model, rgbd_from_observation(obs.rgb, obs.depth)) > 0.5  # non-navigable
-        truth = ~info.navigability
-        tp += int((pred & truth).sum())
-        fp += int((pred & ~truth).sum())
-        fn += int((~pred & truth).sum())
-        tn += int((~pred & ~truth).sum())
+        frames.append(rgbd_input(obs.rgb, obs.depth))
+        truths.append(~info.navigability)
+    # The frames do not depend on the model: one batch per map, which a GPU (and the CPU) runs faster than frame by frame.
+    pred = predict(model, np.stack(frames)) > 0.5  # (N, H, W) non-navigable
+    truth = np.stack(truths)
+    tp = int((pred & truth).sum())
+    fp = int((pred & ~truth).sum())
+    fn = int((~pred & truth).sum())
+    tn = int((~pred & ~truth).sum())
     return {
         "task": "segmentation",
         "map_seed": unit.map_seed,
@@ -383,11 +535,11 @@ def _torch_threads() -> int | None:
     return None if torch is None else torch.get_num_threads()
 
 
-def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) -> list[Unit]:
+def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path, model_sha256: str | None = None) -> list[Unit]:
     """Every unit of the evaluation, in a fixed order."""
     seeds = parse_map_spec(config.maps)
     units = []
-    base = dict(out_dir=str(out_dir), model_path=model_path, config=config)
+    base = dict(out_dir=str(out_dir), model_path=model_path, config=config, model_sha256=model_sha256)
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, **base) for s in seeds]
     if "navigation" in config.tasks:
@@ -412,25 +564,62 @@ def evaluate(
     model_path: str | Path | None,
     out_dir: str | Path,
     *,
-    workers: int = 1,
     quiet: bool = False,
+    live: str | None = None,
+    human: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+
+    live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
+    human: a ``cli.py play --out`` directory whose results join the report as ``human`` rows
+
+    ``config.workers`` and ``config.ray`` say where the units run (:func:`~l2m.pipeline.executor.run_units`).
+    Units that fail every attempt are named in an :class:`EvaluateError` raised
+    once the others have finished (and been saved); no report is written for an
+    incomplete evaluation, and a re-run does only the failed units.
+    """
     out = Path(out_dir)
+    if live is not None and (config.workers > 1 or config.ray or not config.replays):
+        raise EvaluateError("--live streams one episode's replay at a time: it needs --workers 1, no --ray, and replays on")
+    extra = []
+    if human is not None:
+        from .play import human_results
+
+        extra = human_results(config, human)
+    model_sha256 = None
     if config.needs_model():
         if model_path is None:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
         from l2m.models.inference import read_checkpoint
 
         read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
+        model_sha256 = sha256_file(model_path)
+        if not config.ray:  # the units run on this machine: a device it lacks fails now, not in every unit
+            from l2m.models import ModelError, resolve_device
+
+            try:
+                resolve_device(config.device)
+            except ModelError as exc:
+                raise EvaluateError(str(exc)) from None
     model = None if model_path is None else str(model_path)
-    units = plan_units(config, model, out)
-    results = []
+    units = plan_units(config, model, out, model_sha256)
+    refuse_other_recipes(units, config.overwrite)
+    results, failed = [], []
     threads = _torch_threads()
     try:
-        with stage_progress(quiet=quiet) as progress:
+        with contextlib.ExitStack() as stack, stage_progress(quiet=quiet) as progress:
+            fn = run_unit
+            if live is not None:
+                from .live import LiveServer
+
+                server = stack.enter_context(LiveServer(live))
+                fn = functools.partial(run_unit, live=server)
+                progress.console.print(f"live: Foxglove -> Open connection -> {server.url}")
             task = progress.add_task("evaluate", total=len(units), rate="")
-            for unit, result in run_units(run_unit, units, workers):
+            for unit, result in run_units(fn, units, config.workers, ray=config.ray):
+                if isinstance(result, UnitFailure):
+                    failed.append(f"{unit.result_path().relative_to(out)}: {result.error}")
+                    continue
                 results.append(result)
                 progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
     finally:
@@ -438,9 +627,12 @@ def evaluate(
             import torch
 
             torch.set_num_threads(threads)
-    report = aggregate(results, config)
+    if failed:
+        raise EvaluateError(f"{len(failed)} of {len(units)} units failed after retries (the others are saved; run again to redo them): {'; '.join(failed)}")
+    report = aggregate(results + extra, config)
     report["model"] = model
     report["config"] = config.to_json()
+    report["recipe"] = {"stage": "evaluate", "result_version": RESULT_VERSION, "model_sha256": model_sha256, "config": config.to_json()}
     write_json_atomic(out / "report.json", report)
     write_plots(report, out)
     with atomic_path(out / "report.md") as tmp:

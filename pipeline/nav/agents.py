@@ -11,8 +11,9 @@ differ only by the affordance input. The ``-depth`` agents are the stronger
 geometric baseline: their obstacles come from every depth pixel between the
 floor and the body's height, not only the centre scanline. The affordance
 variants also call ``affordance(rgbd) -> P(non-navigable)`` on every frame, where
-``rgbd`` is (H, W, 4) float32 with r, g, b in [0, 1] and depth in metres (the
-training input), so the learned model, or in tests a perfect mask, plugs in.
+``rgbd`` is (H, W, 4) float32 with r, g, b in [0, 1] and depth in metres, built by
+:func:`l2m.datasets.encoding.rgbd_input` exactly as training frames are, so the
+learned model, or in tests a perfect mask, plugs in.
 
 For replays, each agent exposes its map (``map``, ``cost_map``), its current
 ``path`` (world xy) and ``goal``, and the last ``affordance_map`` it predicted.
@@ -26,7 +27,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from l2m.datasets.encoding import rgbd_input
 from l2m.sim.camera import PinholeCamera
+from l2m.errors import ConfigError
 from l2m.sim.types import ACTIONS, FORWARD, LEFT, Feedback, Observation
 
 from .frontier import FrontierConfig, FrontierExplorer
@@ -61,8 +64,9 @@ class AgentConfig:
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
     # Off by default: measured on a 30 m hall with the sim's 2 % odometry noise, matching every step ended
-    # no nearer the goal than dead reckoning (tests/test_nav_stack.py); ScanMatcherConfig() turns it on.
-    scan_matcher: ScanMatcherConfig | None = None  # None: dead reckoning only
+    # no nearer the goal than dead reckoning (tests/test_nav_stack.py).
+    scan_matching: bool = False  # correct the pose estimate every step with the scan matcher (else dead reckoning)
+    scan_matcher: ScanMatcherConfig = field(default_factory=ScanMatcherConfig)  # the matcher's settings
     replan_every: int = 10  # steps between A* re-plans (the paper's baselines; 1 for nav-replan1)
     goal_tolerance: float = 0.3  # navigation: the agent holds still once its estimate is this close to the goal [m]
     recoveries_per_goal: int = 2  # exploration: stuck recoveries on one goal before it is blacklisted
@@ -72,15 +76,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.goal_tolerance <= 0:
-            raise ValueError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
+            raise ConfigError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
         if self.check_ahead <= 0 or self.cost_rise <= 0 or self.bump_clearance <= 0:
-            raise ValueError("check_ahead, cost_rise and bump_clearance must be > 0")
-
-
-def rgbd_input(obs: Observation) -> np.ndarray:
-    """(H, W, 4) float32: r, g, b in [0, 1] and depth [m], the affordance model's input."""
-    rgb = obs.rgb.astype(np.float32) * np.float32(1.0 / 255.0)
-    return np.concatenate([rgb, obs.depth.astype(np.float32)[..., None]], axis=-1)
+            raise ConfigError("check_ahead, cost_rise and bump_clearance must be > 0")
 
 
 class MappingAgent(abc.ABC):
@@ -109,7 +107,7 @@ class MappingAgent(abc.ABC):
         """Start an episode. ``goal`` (navigation only) is relative to the start: (forward, left) [m] in its frame."""
         self.camera = camera
         self.map = GlobalMap(self.config.map, (float(start_odometry[0]), float(start_odometry[1])))
-        self.matcher = None if self.config.scan_matcher is None else ScanMatcher(self.config.scan_matcher)
+        self.matcher = ScanMatcher(self.config.scan_matcher) if self.config.scan_matching else None
         self.pose = tuple(float(v) for v in start_odometry)
         self._odometry = self.pose  # the odometry reading the estimate was last advanced from
         self._last_action: int | None = None
@@ -172,7 +170,7 @@ class MappingAgent(abc.ABC):
     def _observe(self, obs: Observation) -> None:
         p = None
         if self.affordance is not None:
-            p = np.asarray(self.affordance(rgbd_input(obs)), dtype=np.float32)
+            p = np.asarray(self.affordance(rgbd_input(obs.rgb, obs.depth)), dtype=np.float32)
             if p.shape != obs.depth.shape:
                 raise ValueError(f"{self.name}: affordance returned shape {p.shape}, expected {obs.depth.shape}")
             if not np.isfinite(p).all():

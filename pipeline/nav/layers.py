@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from l2m.errors import ConfigError
 
 if TYPE_CHECKING:
     from .mapping import EgoMap, GlobalMap
@@ -51,7 +52,7 @@ class LayerConfig:
     def __post_init__(self) -> None:
         values = (self.body_radius, self.damage_radius, self.damage_decay, self.moving_margin, self.moving_decay)
         if min(values) <= 0 or self.damage_cost < 0 or self.moving_cost < 0 or not 0 < self.bump_arc_deg <= 90:
-            raise ValueError("invalid LayerConfig: radii, margins and decays must be > 0, costs >= 0, bump_arc_deg in (0, 90]")
+            raise ConfigError("invalid LayerConfig: radii, margins and decays must be > 0, costs >= 0, bump_arc_deg in (0, 90]")
 
 
 def _front_arc(pose: tuple[float, float, float], config: LayerConfig, cell_size: float) -> np.ndarray:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from l2m.errors import ConfigError
 from l2m.sim.camera import PinholeCamera, camera_to_world
 
 from .mapping import GlobalMap, centre_rows
@@ -70,11 +71,11 @@ class ScanMatcherConfig:
     def __post_init__(self) -> None:
         steps = (self.coarse_xy, self.coarse_theta_deg, self.fine_xy, self.fine_theta_deg, self.sigma, self.prior_xy, self.prior_theta_deg)
         if min(steps) <= 0 or self.search_xy < 0 or self.search_theta_deg < 0 or self.max_range <= 0:
-            raise ValueError("invalid ScanMatcherConfig: steps, sigma, priors and max_range must be > 0, windows >= 0")
+            raise ConfigError("invalid ScanMatcherConfig: steps, sigma, priors and max_range must be > 0, windows >= 0")
         if min(self.odometry_noise, self.match_xy, self.match_theta_deg) <= 0:
-            raise ValueError("invalid ScanMatcherConfig: odometry_noise, match_xy and match_theta_deg must be > 0")
+            raise ConfigError("invalid ScanMatcherConfig: odometry_noise, match_xy and match_theta_deg must be > 0")
         if self.scan_rows < 1 or self.min_points < 3 or not 0 <= self.min_score <= 1 or self.prior_weight < 0:
-            raise ValueError("invalid ScanMatcherConfig: min_points >= 3, min_score in [0, 1], prior_weight >= 0")
+            raise ConfigError("invalid ScanMatcherConfig: min_points >= 3, min_score in [0, 1], prior_weight >= 0")
 
 
 def scan_points(depth: np.ndarray, camera: PinholeCamera, max_range: float, rows: int = 1) -> np.ndarray:

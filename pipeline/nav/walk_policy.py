@@ -1,4 +1,4 @@
-"""The self-supervised walk of DESIGN.md §5: a random goal inside the first view, then straight at it.
+"""The self-supervised walk of docs/design.md §5: a random goal inside the first view, then straight at it.
 
 As in the paper (Qi et al. 2020, §3.1 and §4.1): "the agent is initialized at a
 random location and orientation ... selects a nearby point and attempts to
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import FORWARD, LEFT, RIGHT, Feedback, Observation
+from l2m.errors import ConfigError
 
 POLICIES = ("random",)
 
@@ -42,7 +43,7 @@ class WalkConfig:
         if self.max_steps < 1 or self.stuck_bumps < 1:
             problems.append(f"max_steps and stuck_bumps must be >= 1, got {self.max_steps}, {self.stuck_bumps}")
         if problems:
-            raise ValueError("invalid WalkConfig: " + "; ".join(problems))
+            raise ConfigError("invalid WalkConfig: " + "; ".join(problems))
 
 
 def floor_points(depth: np.ndarray, pose: tuple[float, float, float], camera: PinholeCamera, tolerance: float) -> np.ndarray:
