@@ -110,7 +110,7 @@ def train(
     report = run_train(config, dataset, out, quiet=quiet)
     best = report["best"]
     typer.echo(
-        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']}) for {report['epochs']} epochs "
+        f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']} on {report['device']}) for {report['epochs']} epochs "
         f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best epoch {best['epoch']}: "
         f"val loss {best['val_loss']:.4f}, masked accuracy {best['val_acc']:.3f}, "
         f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
@@ -244,7 +244,7 @@ def view(
 
 
 @app.command()
-@with_config(DemoConfig, only=("workers", "overwrite"))
+@with_config(DemoConfig, only=("workers", "ray", "overwrite"))
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="directory for every stage's output"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),

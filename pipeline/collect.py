@@ -33,7 +33,7 @@ from l2m.sim.maps import parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import WorldMap
 
-from .executor import run_units
+from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
 from .stage import execution, is_done, recipe_of
@@ -59,6 +59,7 @@ class CollectConfig:
     walk: WalkConfig = field(default_factory=WalkConfig)
     flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
     workers: int = execution(1)
+    ray: str = execution("")
     overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
@@ -79,6 +80,8 @@ class CollectConfig:
             problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
         if self.flush_every < 1 or self.workers < 1:
             problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
         invalid("collect config", problems)
 
     @property
@@ -227,6 +230,9 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
 
     Finished files are skipped, so calling it again resumes an interrupted run.
+    Units that fail every attempt are listed under ``failed`` in the report and
+    named in a :class:`CollectError` raised once the others are written; a re-run
+    collects only them.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -240,6 +246,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         )
     totals: dict[str, int] = {}
     files_skipped = frames_now = 0
+    failed = []
     todo = []
     for unit in units:
         counts = _finished_counts(unit)
@@ -254,7 +261,12 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         # walks already on disk start the bar without counting towards the speed, hence the ETA
         total = config.walks_per_map * len(config.map_seeds)
         task = progress.add_task("collect walks", total=total, completed=totals.get("walks", 0), rate="")
-        for unit, counts in run_units(collect_unit, todo, config.workers):
+        for unit, counts in run_units(collect_unit, todo, config.workers, ray=config.ray):
+            if isinstance(counts, UnitFailure):
+                failed.append({"file": Path(unit.path).name, "error": counts.error, "attempts": counts.attempts})
+                if not quiet:  # as it happens; the CollectError at the end names them all
+                    progress.console.print(f"error: {unit.path}: {counts.error}", markup=False, highlight=False, soft_wrap=True)
+                continue
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
             frames_now += counts["frames"]
@@ -271,10 +283,16 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         "bumps": totals.get("bump", 0),
         "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
         "files": sorted(Path(u.path).name for u in units),
-        "files_written": len(todo),
+        "files_written": len(todo) - len(failed),
+        "failed": sorted(failed, key=lambda f: f["file"]),
         "files_skipped": files_skipped,
         "seconds": round(seconds, 3),
         "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
     }
     write_json_atomic(out_dir / REPORT_NAME, report)
+    if failed:
+        raise CollectError(
+            f"{len(failed)} of {len(units)} files failed after retries (the others are written; run again to redo them): "
+            + "; ".join(f"{out_dir / f['file']}: {f['error']}" for f in report["failed"])
+        )
     return report

@@ -38,10 +38,21 @@ class DemoConfig:
     collect: CollectConfig = field(default_factory=lambda: CollectConfig(maps="0-23", walks_per_map=22, walks_per_file=22))
     label: LabelConfig = field(default_factory=LabelConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=4))  # always resumed: see demo()
+    # The protocol's navigation length (1000 steps); one run per map and no random / nav-replan1 agents,
+    # so the demo keeps to about 10 minutes (the full protocol: `cli.py evaluate` with its defaults).
     evaluate: EvalConfig = field(
-        default_factory=lambda: EvalConfig(maps="test", runs=1, exploration_steps=500, navigation_steps=400, segmentation_frames=20)
+        default_factory=lambda: EvalConfig(
+            maps="test",
+            runs=1,
+            exploration_agents=("frontier", "frontier+affordance", "frontier-depth"),
+            navigation_agents=("nav", "nav+affordance", "nav-depth"),
+            exploration_steps=500,
+            navigation_steps=1000,
+            segmentation_frames=20,
+        )
     )
     workers: int = execution(2)  # processes for collect, label and evaluate
+    ray: str = execution("")  # or their units as Ray tasks: local, auto or a cluster address
     overwrite: bool = execution(False)  # every stage recomputes what an earlier demo recorded with another recipe
 
     def __post_init__(self) -> None:
@@ -58,14 +69,15 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     out = Path(out_dir)
     logs, dataset, model, evaluation = out / "logs", out / "dataset", out / "model", out / "eval"
     seconds: dict[str, float] = {}
+    run_on = {"workers": config.workers, "ray": config.ray, "overwrite": config.overwrite}  # the units' stages
 
     t0 = time.perf_counter()
-    collected = collect(replace(config.collect, workers=config.workers, overwrite=config.overwrite), logs, quiet=quiet)
+    collected = collect(replace(config.collect, **run_on), logs, quiet=quiet)
     seconds["collect"] = time.perf_counter() - t0
     say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
 
     t0 = time.perf_counter()
-    labelled = label(replace(config.label, workers=config.workers, overwrite=config.overwrite), logs, dataset, quiet=quiet)
+    labelled = label(replace(config.label, **run_on), logs, dataset, quiet=quiet)
     seconds["label"] = time.perf_counter() - t0
     if labelled.get("failed"):
         raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
@@ -77,7 +89,7 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
     say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
 
     t0 = time.perf_counter()
-    report = evaluate(replace(config.evaluate, workers=config.workers, overwrite=config.overwrite), model / "best.pt", evaluation, quiet=quiet)
+    report = evaluate(replace(config.evaluate, **run_on), model / "best.pt", evaluation, quiet=quiet)
     seconds["evaluate"] = time.perf_counter() - t0
     say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
     return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}

@@ -6,11 +6,12 @@ Three tasks, each split into work units (one episode, or one map's frames) run
 through :func:`~l2m.pipeline.executor.run_units`:
 
 - **exploration**: each agent of ``exploration_agents``, ``runs`` episodes per
-  test map from the map's start, until ``exploration_steps`` or
+  test map from the map's start (each run with its own noise and monster seed), until ``exploration_steps`` or
   ``exploration_max_damage``. The metric is the floor area the centre scanline
   has observed [m²], measured by the scorer on a map built at the *true* pose (so
   odometry drift cannot inflate it), sampled every ``coverage_every`` steps.
-- **navigation**: each agent of ``navigation_agents``, one trial per map to
+- **navigation**: each agent of ``navigation_agents``, ``runs`` trials per map
+  (the same start and goal, each with its own noise and monster seed) to
   ``world.nav_goal``, given to the agent relative to its start; success when the
   true pose comes within ``success_radius`` within ``navigation_steps``. Trials
   run on past any damage, so success can be read against every damage budget;
@@ -36,6 +37,7 @@ import contextlib
 import functools
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,15 +50,16 @@ from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.replay_log import ReplayWriter
 from l2m.datasets.walk_log import WalkEvent
 from l2m.errors import ConfigError, L2MError, invalid
+from l2m.models.spec import DEVICES
 from l2m.datasets.manifest import sha256_file
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
-from l2m.sim.world import GRID_RES, Floor
+from l2m.sim.world import GRID_RES, LAVA_DAMAGE, Floor
 
-from .executor import run_units
+from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.agents import AGENT_NAMES, RL_AGENT_NAMES, AgentConfig, MappingAgent, agent_task, make_agent
 from .nav.mapping import GlobalMap
 from .nav.planning import PlannerConfig, smooth_path
@@ -78,12 +81,12 @@ class EvalConfig:
 
     maps: str = selection("test")  # map spec: test, train, A-B or A,B,C
     tasks: tuple[str, ...] = selection(TASKS)  # exploration, navigation, segmentation
-    runs: int = selection(5)  # exploration episodes per map
-    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance"))  # agents run in exploration
+    runs: int = selection(5)  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
+    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance", "frontier-depth"))  # agents run in exploration
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
     coverage_every: int = 10  # steps between samples of the explored-area curve
-    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance"))  # agents run in navigation
+    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance", "nav-depth"))  # agents run in navigation
     navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
     success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
     navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
@@ -93,11 +96,15 @@ class EvalConfig:
     monsters: bool = True  # dynamic hazards on
     replays: bool = True  # write one MCAP replay per episode
     replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
-    costmap_every: int = 10  # steps between /nav/costmap messages in the replay
+    costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
+    costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
     workers: int = execution(1)
+    ray: str = execution("")
     threads: int = execution(1)  # one per process: at batch 1 two threads on two busy cores ran 20x slower
+    # Predictions differ across devices in the last bits, as across thread counts: like those, not part of the recipe.
+    device: str = execution("auto")
     overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
@@ -120,11 +127,15 @@ class EvalConfig:
             agent_task(n) != "navigation" for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*/ppo, navigation agents nav*/ppo-nav")
-        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "workers"):
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window", "workers"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.threads < 0:
             problems.append(f"threads must be >= 0, got {self.threads}")
+        if self.device not in DEVICES:
+            problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
         invalid("EvalConfig", problems)
 
     @property
@@ -188,31 +199,40 @@ def episode_seed(config: EvalConfig, map_seed: int, run: int) -> int:
     return int(np.random.SeedSequence([config.seed, map_seed, run]).generate_state(1)[0])
 
 
-_MODELS: dict[str, Any] = {}  # checkpoint path -> loaded network, one per worker process
+_MODELS: dict[tuple, Any] = {}  # (checkpoint path, its mtime and size, device) -> loaded network, per process
 
 
-def _model(path: str, threads: int = 1):
-    """The network of a checkpoint, loaded once per process, batch norm folded in for inference.
+def _model(path: str, threads: int = 1, device: str = "auto"):
+    """The network of a checkpoint on ``device`` (auto, cpu, cuda), loaded once per process, batch norm folded in.
 
-    Inference here is one frame at a time, interleaved with the sim: one torch
-    thread per worker process is fastest (two threads on two busy cores were
-    measured 20x slower at batch 1 from oversubscription).
+    Inference in an episode is one frame at a time, interleaved with the sim:
+    one torch thread per worker process is fastest on the CPU (two threads on
+    two busy cores were measured 20x slower at batch 1 from oversubscription).
+    A Ray worker (or this process, with one worker) outlives a run: a checkpoint
+    rewritten at the same path since is loaded again.
     """
-    if path not in _MODELS:
+    stat = os.stat(path)
+    key = (path, stat.st_mtime_ns, stat.st_size, device)
+    if key not in _MODELS:
         import torch  # only where a model is used
+        from l2m.models import ModelError, resolve_device
         from l2m.models.inference import load_model
 
+        try:
+            resolved = resolve_device(device)
+        except ModelError as exc:
+            raise EvaluateError(str(exc)) from None
         if threads:
             torch.set_num_threads(threads)
-        _MODELS[path] = load_model(path, fuse=True)
-    return _MODELS[path]
+        _MODELS[key] = load_model(path, fuse=True, device=resolved)
+    return _MODELS[key]
 
 
-def model_affordance(path: str, threads: int = 1):
-    """The affordance callable of a checkpoint: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
+def model_affordance(path: str, threads: int = 1, device: str = "auto"):
+    """The affordance callable of a checkpoint on ``device``: rgbd (H, W, 4) -> P(non-navigable) (H, W)."""
     from l2m.models.inference import predict
 
-    model = _model(path, threads)
+    model = _model(path, threads, device)
     return lambda rgbd: predict(model, rgbd)
 
 
@@ -287,8 +307,10 @@ class EpisodeScore:
         self.config, self.task, self.world, self.camera = config, task, world, camera
         self.map = GlobalMap(config.agent.map, info.true_pose[:2])
         self.damage, self.travelled, self.bumps = 0.0, 0.0, 0
+        self.damage_by_source = {"lava": 0.0, "monster": 0.0}  # the scorer's attribution, from ground truth
         self.reached_at: int | None = None
         self.damage_at_goal: float | None = None
+        self.true_pose = info.true_pose
         self.curve: list[float] = []
 
     def observe(self, obs, info, sample: bool) -> None:
@@ -302,14 +324,34 @@ class EpisodeScore:
         self.travelled += math.hypot(info.true_pose[0] - prev_pose[0], info.true_pose[1] - prev_pose[1])
         self.damage += feedback.damage
         self.bumps += int(feedback.bump)
+        if feedback.damage > 0:
+            lava = LAVA_DAMAGE if "lava" in info.damage_source else 0.0
+            self.damage_by_source["lava"] += lava
+            self.damage_by_source["monster"] += feedback.damage - lava
+        self.true_pose = info.true_pose
         gx, gy = self.world.nav_goal
         if self.task == "navigation" and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= self.config.success_radius:
             self.reached_at, self.damage_at_goal = step, self.damage
             return True
         return self.task == "exploration" and self.damage >= self.config.exploration_max_damage
 
-    def result(self, *, agent: str, map_seed: int, run: int, seed: int, steps: int, agent_map_area: float) -> dict[str, Any]:
-        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated)."""
+    def result(
+        self,
+        *,
+        agent: str,
+        map_seed: int,
+        run: int,
+        seed: int,
+        steps: int,
+        agent_map_area: float,
+        estimate: tuple[float, float, float] | None = None,
+        goal_estimate: tuple[float, float] | None = None,
+    ) -> dict[str, Any]:
+        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated).
+
+        ``estimate`` and ``goal_estimate``: where the agent believed it and its goal were at the end (world
+        frame [m]), for the failure accounting (drift); omitted for agents without a pose estimate.
+        """
         result = {
             "task": self.task,
             "agent": agent,
@@ -323,8 +365,17 @@ class EpisodeScore:
             "explored_area": round(self.map.explored_area(), 3),
             "agent_map_area": round(agent_map_area, 3),
             "travelled": round(self.travelled, 3),
+            "damage_by_source": {k: round(v, 3) for k, v in self.damage_by_source.items()},
         }
+        x, y = self.true_pose[:2]
+        if estimate is not None:
+            result["pose_error"] = round(math.hypot(estimate[0] - x, estimate[1] - y), 3)
         if self.task == "navigation":
+            gx, gy = self.world.nav_goal
+            result["final_distance"] = round(math.hypot(gx - x, gy - y), 3)
+            if estimate is not None and goal_estimate is not None:
+                gap = math.hypot(goal_estimate[0] - estimate[0], goal_estimate[1] - estimate[1])
+                result["believed_arrived"] = gap <= self.config.agent.goal_tolerance
             result |= {
                 "reached": self.reached_at is not None,
                 "reached_at": self.reached_at,
@@ -351,7 +402,7 @@ def _episode(unit: Unit, live=None) -> dict[str, Any]:
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path, config.threads) if unit.agent.endswith("+affordance") else None
+    affordance = model_affordance(unit.model_path, config.threads, config.device) if unit.agent.endswith("+affordance") else None
     agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent, policy=unit.rl_model)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
@@ -379,12 +430,17 @@ def _episode(unit: Unit, live=None) -> dict[str, Any]:
         score.observe(obs, info, sample=False)
         if recorder is not None:
             recorder.finish(last, obs, feedback, info, agent, "reached" if score.reached_at is not None else "timeout")
-    return score.result(agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area())
+    return score.result(
+        agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area(),
+        estimate=agent.pose, goal_estimate=agent.goal if navigation else None,
+    )  # fmt: skip
 
 
 class EpisodeRecorder:
     """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map at most every ``costmap_every`` steps, the events in between.
+    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at the first frame,
+    at a re-plan at most every ``costmap_every`` steps (agents that never plan: every ``costmap_every``)
+    and at the end, the events in between.
 
     A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
     (the action); teleop shows the begun frame while the person decides.
@@ -396,6 +452,7 @@ class EpisodeRecorder:
         self.writer.begin_walk(run, goal)
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
+        self._last_plan: object = object()  # no plan seen yet: the first frame carries the whole map
         self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
@@ -411,19 +468,24 @@ class EpisodeRecorder:
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
         """The last frame (cost map included), with the walk's end event ``kind``."""
-        self._last_costmap = -(10**9)
+        self._last_costmap, self._last_plan = -(10**9), object()
         self.begin(step, obs, feedback, info, agent)
         self.end(None, kind)
 
     def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
-        costmap = None
-        if step - self._last_costmap >= self.config.costmap_every:
-            self._last_costmap = step
-            grid = agent.map.grid
-            max_cost = 1.0 + self.config.agent.map.hazard_cost
-            costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        grid = agent.map.grid
+        max_cost = 1.0 + self.config.agent.map.hazard_cost
+        costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        # The whole map at a re-plan (an agent that never plans: on the interval alone), at most every costmap_every.
+        replanned = agent.path is None or agent.path is not self._last_plan
+        full = replanned and step - self._last_costmap >= self.config.costmap_every
+        if full:
+            self._last_costmap, self._last_plan = step, agent.path
+        window = grid.window(agent.pose[:2], self.config.costmap_window / 2.0)
         affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
-        self.writer.write_nav(path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance)
+        self.writer.write_nav(
+            path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full
+        )
         self.writer.begin_frame(step, obs, feedback, info)
         self._step = step
 
@@ -441,19 +503,22 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     config = unit.config
     world = generate_map(unit.map_seed)
     env = Env(world, config.env)
-    model = _model(unit.model_path, config.threads)
+    model = _model(unit.model_path, config.threads, config.device)
     rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
-    tp = fp = fn = tn = 0
-    for k in range(config.segmentation_frames):
+    frames, truths = [], []
+    for _ in range(config.segmentation_frames):
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
         for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
             obs, _, info = env.step(int(rng.integers(3)))
-        pred = predict(model, rgbd_input(obs.rgb, obs.depth)) > 0.5  # non-navigable
-        truth = ~info.navigability
-        tp += int((pred & truth).sum())
-        fp += int((pred & ~truth).sum())
-        fn += int((~pred & truth).sum())
-        tn += int((~pred & ~truth).sum())
+        frames.append(rgbd_input(obs.rgb, obs.depth))
+        truths.append(~info.navigability)
+    # The frames do not depend on the model: one batch per map, which a GPU (and the CPU) runs faster than frame by frame.
+    pred = predict(model, np.stack(frames)) > 0.5  # (N, H, W) non-navigable
+    truth = np.stack(truths)
+    tp = int((pred & truth).sum())
+    fp = int((pred & ~truth).sum())
+    fn = int((~pred & truth).sum())
+    tn = int((~pred & ~truth).sum())
     return {
         "task": "segmentation",
         "map_seed": unit.map_seed,
@@ -501,7 +566,12 @@ def plan_units(
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, **base) for s in seeds]
     if "navigation" in config.tasks:
-        units += [Unit("navigation", s, agent=a, **rl.get(a, {}), **base) for a in config.navigation_agents for s in seeds]
+        units += [
+            Unit("navigation", s, agent=a, run=r, **rl.get(a, {}), **base)
+            for a in config.navigation_agents
+            for s in seeds
+            for r in range(config.runs)
+        ]
     if "exploration" in config.tasks:
         units += [
             Unit("exploration", s, agent=a, run=r, **rl.get(a, {}), **base)
@@ -527,10 +597,15 @@ def evaluate(
     live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
     human: a ``cli.py play --out`` directory whose results join the report as ``human`` rows
     rl_models: train-rl models, at most one per task; each adds its agent (``ppo``, ``ppo-nav``)
+
+    ``config.workers`` and ``config.ray`` say where the units run (:func:`~l2m.pipeline.executor.run_units`).
+    Units that fail every attempt are named in an :class:`EvaluateError` raised
+    once the others have finished (and been saved); no report is written for an
+    incomplete evaluation, and a re-run does only the failed units.
     """
     out = Path(out_dir)
-    if live is not None and (config.workers > 1 or not config.replays):
-        raise EvaluateError("--live streams one episode's replay at a time: it needs --workers 1 and replays on")
+    if live is not None and (config.workers > 1 or config.ray or not config.replays):
+        raise EvaluateError("--live streams one episode's replay at a time: it needs --workers 1, no --ray, and replays on")
     rl_paths: dict[str, str] = {}
     if rl_models or set(config.exploration_agents + config.navigation_agents) & set(RL_AGENT_NAMES):
         from .rl import RLError
@@ -553,10 +628,17 @@ def evaluate(
 
         checkpoint = read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
         model_sha256 = sha256_file(model_path)
+        if not config.ray:  # the units run on this machine: a device it lacks fails now, not in every unit
+            from l2m.models import ModelError, resolve_device
+
+            try:
+                resolve_device(config.device)
+            except ModelError as exc:
+                raise EvaluateError(str(exc)) from None
     model = None if model_path is None else str(model_path)
     units = plan_units(config, model, out, model_sha256, rl_paths)
     refuse_other_recipes(units, config.overwrite)
-    results = []
+    results, failed = [], []
     threads = _torch_threads()
     try:
         with contextlib.ExitStack() as stack, stage_progress(quiet=quiet) as progress:
@@ -568,7 +650,10 @@ def evaluate(
                 fn = functools.partial(run_unit, live=server)
                 progress.console.print(f"live: Foxglove -> Open connection -> {server.url}")
             task = progress.add_task("evaluate", total=len(units), rate="")
-            for unit, result in run_units(fn, units, config.workers):
+            for unit, result in run_units(fn, units, config.workers, ray=config.ray):
+                if isinstance(result, UnitFailure):
+                    failed.append(f"{unit.result_path().relative_to(out)}: {result.error}")
+                    continue
                 results.append(result)
                 progress.update(task, advance=1, rate=f"{unit.task} {unit.agent} {unit.name}")
     finally:
@@ -576,6 +661,8 @@ def evaluate(
             import torch
 
             torch.set_num_threads(threads)
+    if failed:
+        raise EvaluateError(f"{len(failed)} of {len(units)} units failed after retries (the others are saved; run again to redo them): {'; '.join(failed)}")
     report = aggregate(results + extra, config)
     report["model"] = model
     report["rl_models"] = rl_paths

@@ -52,7 +52,7 @@ from l2m.datasets.walk_log import Walk, read_walks
 from l2m.errors import L2MError
 from l2m.sim.camera import PinholeCamera
 
-from .executor import run_units
+from .executor import UnitFailure, run_units
 from .labels.backproject import LabelConfig, label_walk
 from .progress import stage_progress
 from .stage import is_done
@@ -197,7 +197,8 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, *, qui
 
     The report (also ``out_dir/label.json``) lists failed logs under ``failed``;
     the caller decides the exit status. If every log fails, nothing is written
-    and ``LabelError`` names the first failure.
+    and ``LabelError`` names the first failure. ``config.workers`` and
+    ``config.ray`` say where the units run, never what they write.
     """
     logs_dir, out = Path(logs_dir), Path(out_dir)
     logs = sorted(p for p in logs_dir.glob("*.mcap") if p.is_file()) if logs_dir.is_dir() else []
@@ -217,7 +218,10 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, *, qui
     results, frames_done = [], 0
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task("label", total=len(units), rate="")
-        for _, result in run_units(label_unit, units, config.workers):
+        for unit, result in run_units(label_unit, units, config.workers, ray=config.ray):
+            if isinstance(result, UnitFailure):  # not bad input (label_unit reports that itself): a crash, every attempt
+                result = {"log": Path(unit.log).name, "shard": Path(unit.shard).name, "ok": False, "skipped": False,
+                          "error": f"{unit.log}: {result.error} ({result.attempts} attempts)", "truncated": "", "frames": 0}
             results.append(result)
             frames_done += result["frames"]
             if result["error"]:

@@ -116,7 +116,8 @@ class HumanAgent(MappingAgent):
             self.goal = (x0 + fwd * np.cos(th) - left * np.sin(th), y0 + fwd * np.sin(th) + left * np.cos(th))
 
     def see(self, obs: Observation) -> None:
-        """Put this frame into the map (before the person decides, so the live map shows it)."""
+        """Put this frame into the map at the pose estimate (before the person decides, so the live map shows it)."""
+        self._localise(obs)
         self._observe(obs)
 
     def _decide(self, obs, feedback) -> int:
@@ -174,7 +175,7 @@ def keyboard(commands: CommandQueue, turn_and_move: bool):
                 elif key in keys:
                     commands.offer(keys[key])
 
-    tty.setcbreak(fd)
+    tty.setcbreak(fd, termios.TCSANOW)  # TCSANOW keeps keys typed while the episode was starting (TCSAFLUSH would drop them)
     thread = threading.Thread(target=run, name="keyboard", daemon=True)
     thread.start()
     try:

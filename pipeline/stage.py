@@ -35,7 +35,9 @@ SELECTION = "selection"  # the metadata key that marks a field as choosing units
 # The help of every execution option, so that each is spelled and means the same on every command.
 EXECUTION_HELP = {
     "workers": "processes running the work (1 = this process)",
+    "ray": "run the units as Ray tasks: local (start Ray here, --workers CPUs), auto (join the running cluster) or HOST:PORT; needs pip install '.[ray]'",
     "threads": "torch compute threads per process (0 = torch's default, one per core)",
+    "device": "where the network runs: auto (CUDA when torch sees one), cpu or cuda; bf16 autocast where the device has it",
     "overwrite": "recompute outputs recorded with another recipe instead of refusing",
     "resume": "continue OUT/last.pt after a kill; its recipe must match this run's (or --overwrite starts again)",
 }

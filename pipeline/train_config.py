@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from l2m.errors import invalid
-from l2m.models.spec import ARCHS, DEFAULT_ARCH, DTYPES
+from l2m.models.spec import ARCHS, DEFAULT_ARCH, DEVICES, DTYPES
 
 from .stage import execution
 
@@ -27,11 +27,13 @@ class TrainConfig:
     seed: int = 0  # weights, data order and flips all derive from it
     val_fraction: float = 0.2  # share of maps (never frames) held out for validation
     hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
-    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
+    dtype: str = "auto"  # "auto" = bf16 autocast where the device has native bf16 (CUDA, a recent CPU), else fp32
     # Shards are decoded in this process at workers=1 (on 2 cores a decoding process costs
     # the compute threads more than it saves); the bits of a checkpoint depend on threads.
     workers: int = execution(1)
     threads: int = execution(0)
+    # CUDA: batches go through pinned memory; give workers 2-4 so shards decode beside the GPU.
+    device: str = execution("auto")
     resume: bool = execution(False)
     overwrite: bool = execution(False)
 
@@ -55,4 +57,6 @@ class TrainConfig:
             problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
         if self.dtype not in DTYPES:
             problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.device not in DEVICES:
+            problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         invalid("TrainConfig", problems)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -29,17 +30,18 @@ def perfect_mask_oracle(state: dict):
     return lambda rgbd: (~state["info"].navigability).astype(np.float32)
 
 
-def drive(world, name: str, steps: int = 250) -> tuple[bool, float, int]:
+def drive(world, name: str, steps: int = 250) -> tuple[bool, float, list]:
     env = Env(world, EnvConfig(width=64, height=48, monsters=False))
     state: dict = {}
     agent = make_agent(name, affordance=perfect_mask_oracle(state), seed=0)
     obs, state["info"] = env.reset(seed=0)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal))
-    feedback, damage, bumps = None, 0.0, 0
+    feedback, damage, bumps = None, 0.0, []
     for _ in range(steps):
         obs, feedback, state["info"] = env.step(agent.act(obs, feedback))
         damage += feedback.damage
-        bumps += feedback.bump
+        if feedback.bump:
+            bumps.append(state["info"].true_pose[:2])
         x, y, _ = state["info"].true_pose
         if math.hypot(x - world.nav_goal[0], y - world.nav_goal[1]) <= 0.5:
             return True, damage, bumps
@@ -54,12 +56,16 @@ def test_geometric_nav_drives_into_lava_the_affordance_agent_avoids():
     assert reached and damage == 0.0
 
 
-def test_geometric_nav_stalls_at_barrels_the_affordance_agent_goes_around():
+def test_geometric_nav_feels_its_way_past_barrels_the_affordance_and_depth_agents_see():
     world = build_room(10, 5, start=(1.0, 2.0, 0.0), goal=(9.0, 2.0), barrels=[(5.0, y) for y in (0.4, 1.1, 1.8, 2.5, 3.2)])
     reached, _, bumps = drive(world, "nav")
-    assert not reached and bumps >= 10  # barrels are below the centre scanline
-    reached, _, bumps = drive(world, "nav+affordance")
-    assert reached and bumps <= 2
+    # Barrels are below the centre scanline: it finds them by bumping, and never bumps the same one twice.
+    assert reached and len(bumps) >= 1
+    nearest = [int(np.argmin(np.hypot(*(world.barrels - np.asarray(b)).T))) for b in bumps]
+    assert len(nearest) == len(set(nearest))
+    for name in ("nav+affordance", "nav-depth"):
+        reached, _, bumps = drive(world, name)
+        assert reached and len(bumps) <= 1
 
 
 @pytest.fixture(scope="module")
@@ -166,3 +172,17 @@ def test_a_rerun_with_another_model_or_episode_length_is_refused_or_recomputed_w
     kept = result.stat().st_mtime_ns
     evaluate(replace(one, navigation_agents=("nav+affordance",)), other, tmp_path, quiet=True)
     assert result.stat().st_mtime_ns == kept
+
+
+def test_a_checkpoint_rewritten_at_the_same_path_is_loaded_again(tmp_path):
+    from l2m.pipeline.evaluate import model_affordance
+
+    path = tmp_path / "model.pt"
+    frame = np.random.default_rng(0).random((48, 64, 4), dtype=np.float32)
+    predictions = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        torch.save({"format": CHECKPOINT_FORMAT, "arch": "unet-small", "input_size": [64, 48], "model": build_model("unet-small").state_dict(), "epoch": 0}, path)
+        os.utime(path, ns=(seed * 10**9, seed * 10**9))  # two writes within one clock tick would share an mtime
+        predictions.append(model_affordance(str(path), device="cpu")(frame))
+    assert not np.array_equal(predictions[0], predictions[1]), "the first checkpoint's network was reused"

@@ -39,6 +39,7 @@ import numpy as np
 from l2m.datasets.encoding import NAVIGABLE, NON_NAVIGABLE
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.errors import ConfigError, invalid
+from l2m.pipeline.executor import ray_address_problem
 from l2m.pipeline.stage import execution, recipe_of
 
 FRAMES_PER_CHUNK = 16  # frames lifted at once: bounds the working memory of long walks
@@ -47,7 +48,7 @@ PAIRS_PER_BLOCK = 1 << 18  # (pixel, point) distances computed at once
 
 @dataclass(frozen=True)
 class LabelConfig:
-    """How walk outcomes become pixel labels. Recorded in every shard's metadata (but ``workers``, ``overwrite``)."""
+    """How walk outcomes become pixel labels. Recorded in every shard's metadata (but ``workers``, ``ray``, ``overwrite``)."""
 
     navigable_radius: float = 0.25  # m, disc around each traversed pose: about the body's footprint
     floor_tolerance: float = 0.05  # m, |z| at most this counts as floor (2% depth noise moves z by ~1 cm)
@@ -62,6 +63,7 @@ class LabelConfig:
     # pose is strictly nearer than the covering damage/bump point; False, non-navigable always.
     nearest_decides: bool = True
     workers: int = execution(1)
+    ray: str = execution("")
     overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
@@ -74,6 +76,8 @@ class LabelConfig:
             problems.append(f"floor_tolerance ({self.floor_tolerance}) must be below body_height ({self.body_height})")
         if self.workers < 1:
             problems.append(f"workers must be >= 1, got {self.workers}")
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
         invalid("LabelConfig", problems)
 
     def damage_radius(self, damage: float) -> float:

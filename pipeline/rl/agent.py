@@ -121,6 +121,10 @@ class PPOAgent(MappingAgent):
     def _observe(self, obs: Observation) -> None:
         self._x = self.inputs.observe(obs)
 
+    def _feel(self, obs: Observation, feedback: Feedback | None) -> None:
+        """Nothing: the planners mark bumps and damage on their maps, but the policy's map must stay
+        the one its training environment built (damage reaches the policy as reward only)."""
+
     def action_probabilities(self) -> np.ndarray:
         """(3,) the policy's action distribution for this step's inputs."""
         import torch
