@@ -202,7 +202,7 @@ def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):
     trained = train_rl(config, tmp_path / "rl", quiet=True)
     assert trained["samples"] == 64
     eval_config = EvalConfig(
-        maps="1000", tasks=("navigation",), navigation_steps=20, navigation_agents=("nav",), resolution="32x24", replays=False
+        maps="1000", tasks=("navigation",), runs=1, navigation_steps=20, navigation_agents=("nav",), resolution="32x24", replays=False
     )
     report = evaluate(eval_config, None, tmp_path / "eval", quiet=True, rl_models=(tmp_path / "rl" / "ppo.zip",))
     assert report["navigation"]["all"]["ppo-nav"]["trials"] == 1
