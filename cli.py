@@ -31,7 +31,8 @@ def collect(
     resolution: str = typer.Option("96x72", help="camera image WxH"),
     workers: int = typer.Option(1, help="processes"),
     seed: int = typer.Option(0, help="base seed of starts, goals and sensor noise"),
-    policy: str = typer.Option("random", help="walk policy: random (a random goal in the first view)"),
+    policy: str = typer.Option("random", help="walk policy: random (a random goal in the first view) or active (the least certain path of --model to one)"),
+    model: Path = typer.Option(None, "--model", help="seed model checkpoint for --policy active"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
     """Walk the sim's maps and log every walk to MCAP (resumable: finished files are skipped)."""
@@ -42,7 +43,7 @@ def collect(
     try:
         config = CollectConfig(
             maps=maps, walks_per_map=walks_per_map, walks_per_file=walks_per_file, resolution=resolution,
-            seed=seed, policy=policy, workers=workers,
+            seed=seed, policy=policy, model=None if model is None else str(model), workers=workers,
         )
     except ValueError as exc:
         fail(str(exc))

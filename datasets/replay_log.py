@@ -10,6 +10,11 @@ A replay is a walk log written by :class:`ReplayWriter`, the collect stage's
 | ``/nav/goal`` | foxglove.SceneUpdate | the current goal, a disc on the floor |
 | ``/nav/affordance`` | foxglove.RawImage ``rgb8`` | the camera image tinted red by the predicted P(non-navigable) |
 
+:class:`PlanLogWriter` writes the collect logs of actively sampled walks: the
+contract plus ``/walk/costmap`` (the entropy cost map the walk planned on, same
+encoding as ``/nav/costmap``) and ``/walk/plan`` (its path, as ``/nav/path``),
+once per walk at its first frame.
+
 All four are in the ``world`` frame (the affordance image in ``camera``), so
 Foxglove's 3D panel shows the cost map under the ground-truth scene and both
 poses. The cost map and the path are the agent's, built at its *estimated*
@@ -136,6 +141,24 @@ def affordance_bytes(rgb: np.ndarray, p_nonnav: np.ndarray, t_ns: int) -> bytes:
     msg = RawImage(frame_id=T.CAMERA_FRAME, width=w, height=h, encoding="rgb8", step=3 * w, data=img.tobytes())
     msg.timestamp.seconds, msg.timestamp.nanos = divmod(t_ns, 10**9)
     return msg.SerializeToString()
+
+
+class PlanLogWriter(WalkLogWriter):
+    """A walk log of actively sampled walks: the contract plus ``/walk/costmap`` and ``/walk/plan``
+    (``topics.PLAN_TOPICS``), encoded as the replays' cost map and path."""
+
+    def __init__(self, path: str | Path, **options) -> None:
+        """Same options as :class:`WalkLogWriter`."""
+        super().__init__(path, extra_topics=T.PLAN_TOPICS, **options)
+
+    def write_plan(
+        self, cost: np.ndarray, known: np.ndarray, origin: tuple[float, float], cell_size: float, max_cost: float, path_xy: np.ndarray
+    ) -> None:
+        """Log the walk's cost map (as :func:`costmap_bytes` takes it) and planned path at the next frame's time
+        (call it after ``begin_walk``, before the walk's first ``write_frame``)."""
+        t = self.log_time_ns
+        self._add(T.WALK_COSTMAP, t, costmap_bytes(cost, known, origin, cell_size, max_cost, t))
+        self._add(T.WALK_PLAN, t, path_bytes(path_xy, t))
 
 
 class ReplayWriter(WalkLogWriter):

@@ -25,6 +25,7 @@ from typing import Any
 
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -50,6 +51,8 @@ EVENTS = "/walk/events"
 SCENE = "/gt/scene"  # static map geometry, once per file (with the first walk)
 MONSTERS = "/gt/monsters"  # monsters, every step (own topic: a seek in Foxglove backfills one message per topic)
 NAVIGABILITY = "/gt/navigability"
+WALK_COSTMAP = "/walk/costmap"  # active walks only: the cost map the walk planned on, once per walk
+WALK_PLAN = "/walk/plan"  # active walks only: the planned path, once per walk
 
 EVENT_KINDS = ("start", "damage", "bump", "reached", "timeout", "stuck")
 END_KINDS = ("reached", "timeout", "stuck")
@@ -127,10 +130,16 @@ TOPICS: tuple[TopicSpec, ...] = (
     _json(ACTION, _ACTION_SCHEMA, True),
     _proto(MONSTERS, SceneUpdate, False),
 )
-TOPIC_SPECS: dict[str, TopicSpec] = {spec.topic: spec for spec in TOPICS}
+# Optional topics of actively sampled walks (collect --policy active), registered only in their logs,
+# so a random walk's log keeps its bytes; readers of walks ignore them.
+PLAN_TOPICS: tuple[TopicSpec, ...] = (
+    _proto(WALK_COSTMAP, Grid, False),
+    _proto(WALK_PLAN, SceneUpdate, False),
+)
+TOPIC_SPECS: dict[str, TopicSpec] = {spec.topic: spec for spec in TOPICS + PLAN_TOPICS}
 REQUIRED_TOPICS: tuple[str, ...] = tuple(spec.topic for spec in TOPICS if spec.required)
 
-PROTO_CLASSES = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, SceneUpdate, PoseInFrame, RawImage, FrameTransforms)}
+PROTO_CLASSES = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, SceneUpdate, PoseInFrame, RawImage, FrameTransforms, Grid)}
 JSON_SCHEMAS = {s["title"]: s for s in (_ACTION_SCHEMA, _FEEDBACK_SCHEMA, _EVENT_SCHEMA)}
 
 

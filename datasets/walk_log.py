@@ -101,6 +101,7 @@ class WalkLogWriter:
     map_seed, config: recorded in the ``l2m`` metadata with the code version
     world: the map, for the static ``/gt/scene`` logged with the first walk (None: no scene)
     flush_every: close a chunk after this many frames (a killed writer loses at most these)
+    extra_topics: optional topics registered after the contract's (e.g. ``topics.PLAN_TOPICS``)
     """
 
     def __init__(
@@ -112,6 +113,7 @@ class WalkLogWriter:
         config: dict,
         world: WorldMap | None = None,
         flush_every: int = 8,
+        extra_topics: Sequence[T.TopicSpec] = (),
     ) -> None:
         if flush_every < 1:
             raise ValueError(f"flush_every must be >= 1, got {flush_every}")
@@ -129,7 +131,7 @@ class WalkLogWriter:
             METADATA_NAME,
             {"map_seed": str(map_seed), "config": json.dumps(config, sort_keys=True), "code_version": l2m.__version__},
         )
-        self._channels = codec.register_topics(self._writer)
+        self._channels = codec.register_topics(self._writer, T.TOPICS + tuple(extra_topics))
         self._tick = 0
         self._unflushed = 0
         self._walk_id: str | None = None

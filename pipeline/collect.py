@@ -8,6 +8,11 @@ renamed when complete. A re-run skips the finished files and redoes the rest.
 Every walk's randomness derives from (seed, map, walk index) and Env.reset
 forgets the previous episode, so a resumed run, or one with more workers, writes
 the same bytes. ``DIR/collect.json`` is the stage report.
+
+``policy="active"`` walks along the minimum-entropy-cost path of a seed model's
+prediction (``nav/active_walk.py``, paper §3.1); its recipe holds the model's
+sha256, so resuming a collect with another model is refused, and its logs carry
+``/walk/costmap`` and ``/walk/plan`` besides the topics every walk log has.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ from pathlib import Path
 import numpy as np
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.files import atomic_path, write_json_atomic
+from l2m.datasets.manifest import sha256_file
 from l2m.datasets.mcap.reader import read_metadata
+from l2m.datasets.replay_log import PlanLogWriter
 from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
@@ -33,11 +40,14 @@ from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import WorldMap
 
 from .executor import run_units
+from .nav.active_walk import ActiveEntropyWalk, ActiveWalkConfig
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
 
 REPORT_NAME = "collect.json"
 START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands
+ACTIVE = "active"  # the policy that needs a model (nav/active_walk.py); the others are walk_policy.POLICIES
+WALK_POLICIES = (*POLICIES, ACTIVE)
 
 
 class CollectError(Exception):
@@ -53,8 +63,10 @@ class CollectConfig:
     walks_per_file: int = 20  # walks per work unit, i.e. per MCAP file
     resolution: str = "96x72"  # camera image WxH [px]
     seed: int = 0  # base seed: starts, goals and sensor noise derive from (seed, map, walk)
-    policy: str = "random"  # walk policy, one of walk_policy.POLICIES
+    policy: str = "random"  # walk policy, one of WALK_POLICIES
+    model: str | None = None  # checkpoint of the seed model, for policy "active" only (its sha256 is recorded)
     walk: WalkConfig = field(default_factory=WalkConfig)
+    active: ActiveWalkConfig = field(default_factory=ActiveWalkConfig)  # policy "active" only
     flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
     workers: int = 1  # processes (execution only: never changes the output bytes)
 
@@ -72,8 +84,10 @@ class CollectConfig:
             problems.append(f"walks_per_map and walks_per_file must be >= 1, got {self.walks_per_map}, {self.walks_per_file}")
         if self.seed < 0:
             problems.append(f"seed must be >= 0, got {self.seed}")
-        if self.policy not in POLICIES:
-            problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(POLICIES)}")
+        if self.policy not in WALK_POLICIES:
+            problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(WALK_POLICIES)}")
+        elif (self.policy == ACTIVE) != (self.model is not None):
+            problems.append(f"policy {self.policy!r} " + ("needs a model checkpoint (--model)" if self.model is None else "takes no model"))
         if self.flush_every < 1 or self.workers < 1:
             problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
         if problems:
@@ -98,6 +112,7 @@ class CollectUnit:
     first_walk: int
     num_walks: int
     path: str
+    model_sha256: str = ""  # of config.model, for policy "active"
 
     @property
     def recipe(self) -> dict:
@@ -111,18 +126,29 @@ class CollectUnit:
             "env": dataclasses.asdict(cfg.env_config),
             "flush_every": cfg.flush_every,
             "walks": [self.first_walk, self.first_walk + self.num_walks - 1],
-        }
+        } | ({"model_sha256": self.model_sha256, "active": dataclasses.asdict(cfg.active)} if cfg.policy == ACTIVE else {})
 
 
 def plan_units(config: CollectConfig, out_dir: str | Path) -> list[CollectUnit]:
     """The work units of ``config``, in map then walk order."""
     out_dir = Path(out_dir)
+    model_sha256 = ""
+    if config.model is not None:
+        if not Path(config.model).is_file():
+            raise CollectError(f"{config.model}: no such model checkpoint")
+        from l2m.models.inference import ModelError, read_checkpoint  # torch, for active walks only
+
+        try:
+            read_checkpoint(config.model)
+        except ModelError as exc:
+            raise CollectError(str(exc)) from None
+        model_sha256 = sha256_file(config.model)
     units = []
     for map_seed in config.map_seeds:
         for first in range(0, config.walks_per_map, config.walks_per_file):
             n = min(config.walks_per_file, config.walks_per_map - first)
             name = f"m{map_seed:04d}-w{first:04d}-{first + n - 1:04d}.mcap"
-            units.append(CollectUnit(config, map_seed, first, n, str(out_dir / name)))
+            units.append(CollectUnit(config, map_seed, first, n, str(out_dir / name), model_sha256))
     return units
 
 
@@ -153,9 +179,17 @@ def walk_seeds(seed: int, map_seed: int, walk_index: int) -> tuple[int, int]:
     return int(env_seed), int(policy_seed)
 
 
+def _policy(config: CollectConfig, camera: PinholeCamera, rng: np.random.Generator):
+    if config.policy != ACTIVE:
+        return make_policy(config.policy, camera, config.walk, rng)
+    from .evaluate import model_affordance  # torch, loaded once per process with one thread
+
+    return ActiveEntropyWalk(camera, config.walk, config.active, rng, model_affordance(config.model))
+
+
 def _run_walk(env: Env, log: WalkLogWriter, config: CollectConfig, map_seed: int, walk_index: int) -> None:
     env_seed, policy_seed = walk_seeds(config.seed, map_seed, walk_index)
-    policy = make_policy(config.policy, env.camera, config.walk, np.random.default_rng(policy_seed))
+    policy = _policy(config, env.camera, np.random.default_rng(policy_seed))
     # A start facing a wall sees no floor to walk to: draw another start (env's own rng, so still seeded).
     for attempt in range(START_TRIES):
         obs, info = env.reset(seed=env_seed if attempt == 0 else None, options={"random_start": True})
@@ -163,6 +197,10 @@ def _run_walk(env: Env, log: WalkLogWriter, config: CollectConfig, map_seed: int
         if goal is not None:
             break
     log.begin_walk(walk_index, goal)
+    if isinstance(policy, ActiveEntropyWalk) and goal is not None:
+        grid = policy.map.grid
+        known = policy.map.known | policy.map.hazard_known
+        log.write_plan(policy.cost_map, known, grid.origin, grid.cell_size, 1.0 + config.active.entropy_weight, policy.path)
     feedback = Feedback(damage=0.0, bump=False, health=env.config.health)
     step = 0
     while True:
@@ -193,8 +231,9 @@ def collect_unit(unit: CollectUnit) -> dict[str, int]:
     world = _map(unit.map_seed)
     # A fresh Env per unit: physics state left over from another unit would change this file's bytes.
     env = Env(world, cfg.env_config)
+    writer = PlanLogWriter if cfg.policy == ACTIVE else WalkLogWriter
     with atomic_path(unit.path) as tmp:
-        with WalkLogWriter(tmp, camera=env.camera, map_seed=unit.map_seed, config=unit.recipe, world=world, flush_every=cfg.flush_every) as log:
+        with writer(tmp, camera=env.camera, map_seed=unit.map_seed, config=unit.recipe, world=world, flush_every=cfg.flush_every) as log:
             for walk_index in range(unit.first_walk, unit.first_walk + unit.num_walks):
                 _run_walk(env, log, cfg, unit.map_seed, walk_index)
     return dict(log.counts)
@@ -212,7 +251,7 @@ def _finished_counts(unit: CollectUnit) -> dict[str, int] | None:
     info, counts = meta.get(METADATA_NAME), meta.get(COUNTS_NAME)
     if info is None or counts is None:
         return None
-    if json.loads(info.get("config", "null")) != unit.recipe:
+    if json.loads(info.get("config", "null")) != json.loads(json.dumps(unit.recipe)):  # as stored: tuples are lists
         raise CollectError(
             f"{path}: collected with another configuration than this run's; "
             "use a new output directory or delete the file"

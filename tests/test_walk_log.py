@@ -255,7 +255,8 @@ def test_foxglove_layout_shows_only_topics_of_the_contract():
     layout = json.loads((Path(T.__file__).parent / "foxglove_layout.json").read_text())
     text = json.dumps(layout["configById"])
     referenced = set(re.findall(r'"(/[a-z_/]+)', text))
-    assert referenced <= {spec.topic for spec in T.TOPICS}
+    assert referenced <= {spec.topic for spec in T.TOPICS + T.PLAN_TOPICS}
+    assert {T.WALK_COSTMAP, T.WALK_PLAN} <= referenced  # shown when an actively sampled log has them
     assert {T.RGB, T.DEPTH, T.NAVIGABILITY, T.SCENE, T.MONSTERS, T.CALIBRATION, T.FEEDBACK} <= referenced
 
     def panels(node):

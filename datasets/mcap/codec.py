@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -36,17 +37,19 @@ from ..topics import (
     PROTO_CLASSES,
     TOPICS,
     WORLD_FRAME,
+    TopicSpec,
     quaternion_yaw,
     yaw_quaternion,
 )
 from .writer import ChunkedMcapWriter
 
 
-def register_topics(writer: ChunkedMcapWriter) -> dict[str, int]:
-    """Register every schema and channel of the contract on ``writer``; return topic -> channel id."""
+def register_topics(writer: ChunkedMcapWriter, specs: Sequence[TopicSpec] = TOPICS) -> dict[str, int]:
+    """Register the schemas and channels of ``specs`` (default: the walk log contract) on ``writer``;
+    return topic -> channel id."""
     schema_ids: dict[str, int] = {}
     channels: dict[str, int] = {}
-    for spec in TOPICS:
+    for spec in specs:
         if spec.schema_name not in schema_ids:
             if spec.schema_encoding == "protobuf":
                 data = build_file_descriptor_set(PROTO_CLASSES[spec.schema_name]).SerializeToString()
