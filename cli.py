@@ -124,6 +124,44 @@ def train(
 
 
 @app.command()
+def loop(
+    out: Path = typer.Option(..., "--out", help="loop directory: round-K/{logs,dataset,model}/ and loop.json"),
+    rounds: int = typer.Option(4, help="active rounds after the seed round"),
+    frames_per_round: int = typer.Option(20_000, help="frames of active walks per round"),
+    seed_frames: int = typer.Option(0, help="frames of random walks for the seed model (0 = --frames-per-round)"),
+    maps: str = typer.Option("train", help="map seeds: train, A-B or A,B,C"),
+    resolution: str = typer.Option("96x72", help="camera image WxH"),
+    walks_per_file: int = typer.Option(2, help="walks per MCAP file: the step in which a round nears its frame budget"),
+    seed: int = typer.Option(0, help="base seed (round K walks with seed + K)"),
+    arch: str = typer.Option("unet-small", help="network of every round's model"),
+    epochs: int = typer.Option(10, help="training epochs per round (each round trains from scratch on all frames so far)"),
+    batch_size: int = typer.Option(32, help="frames per optimiser step"),
+    threads: int = typer.Option(0, help="torch compute threads for training (0 = one per core)"),
+    workers: int = typer.Option(1, help="processes for collect and label"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """Active sampling loop: a seed model from random walks, then rounds of active walks, retraining on all data (resumable)."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.models import ModelError
+    from l2m.pipeline.collect import CollectError
+    from l2m.pipeline.loop import LoopConfig, LoopError, round_table
+    from l2m.pipeline.loop import loop as run_loop
+    from l2m.pipeline.train import TrainConfig, TrainError
+
+    try:
+        config = LoopConfig(
+            rounds=rounds, frames_per_round=frames_per_round, seed_frames=seed_frames, maps=maps, resolution=resolution,
+            walks_per_file=walks_per_file, seed=seed, workers=workers,
+            train=TrainConfig(arch=arch, epochs=epochs, batch_size=batch_size, threads=threads),
+        )
+        report = run_loop(config, out, quiet=quiet)
+    except (LoopError, CollectError, TrainError, ModelError, DatasetError, ValueError, OSError) as exc:
+        fail(str(exc))
+    typer.echo(round_table(report))
+    typer.echo(f"wrote {out / 'loop.json'}; the last model is {out / report['rounds'][-1]['checkpoint']}")
+
+
+@app.command()
 def evaluate(
     model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),

@@ -239,7 +239,7 @@ def collect_unit(unit: CollectUnit) -> dict[str, int]:
     return dict(log.counts)
 
 
-def _finished_counts(unit: CollectUnit) -> dict[str, int] | None:
+def finished_counts(unit: CollectUnit) -> dict[str, int] | None:
     """The counts of a unit already on disk, None if it must be (re)collected."""
     path = Path(unit.path)
     if not path.is_file():
@@ -278,7 +278,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     files_skipped = frames_now = 0
     todo = []
     for unit in units:
-        counts = _finished_counts(unit)
+        counts = finished_counts(unit)
         if counts is None:
             todo.append(unit)
         else:
