@@ -163,7 +163,7 @@ def loop(
 
 @app.command()
 def evaluate(
-    model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
+    model: list[str] = typer.Option(None, "--model", help="checkpoint written by train (best.pt), needed by the affordance agents and segmentation; or NAME=CKPT, repeated: every affordance agent once per model, the first gives the headline"),
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
     maps: str = typer.Option("test", help="map seeds: test, train, A-B or A,B,C"),
     task: str = typer.Option("all", help="exploration, navigation, segmentation or all"),
@@ -178,7 +178,7 @@ def evaluate(
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.models.unet import ModelError
-    from l2m.pipeline.evaluate import TASKS, EvalConfig, EvaluateError
+    from l2m.pipeline.evaluate import TASKS, EvalConfig, EvaluateError, parse_models
     from l2m.pipeline.evaluate import evaluate as run_evaluate
     from l2m.sim.maps import MapSpecError
 
@@ -189,7 +189,7 @@ def evaluate(
             maps=maps, tasks=TASKS if task == "all" else (task,), runs=runs, exploration_steps=exploration_steps,
             navigation_steps=navigation_steps, resolution=resolution, replays=replays, replay_every=replay_every,
         )
-        report = run_evaluate(config, model, out, workers=workers, quiet=quiet)
+        report = run_evaluate(config, parse_models(model or []), out, workers=workers, quiet=quiet)
     except (EvaluateError, ModelError, MapSpecError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")

@@ -20,6 +20,11 @@ through :func:`~l2m.pipeline.executor.run_units`:
 - **segmentation**: IoU, precision and recall of the model's non-navigable class
   (P > 0.5) against the renderer's ground truth, on frames from random poses.
 
+Several models in one report: pass ``{name: checkpoint}`` as the model; every
+affordance agent then runs once per model, named ``agent[name]`` (e.g.
+``frontier+affordance[active-40]``), and segmentation runs once per model. The
+headline ratios are those of the first model.
+
 Maps are split hazard-dense / hazard-sparse by ``l2m.sim.mapgen.hazard_split``.
 Each unit writes its result JSON (and, for episodes, an MCAP replay with the
 /nav/ topics) atomically; the JSON is the completion mark, so a re-run skips
@@ -32,7 +37,7 @@ import contextlib
 import json
 import math
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +65,18 @@ TASKS = ("exploration", "navigation", "segmentation")
 
 class EvaluateError(ValueError):
     """A bad evaluation setting or input (one line, naming the problem)."""
+
+
+def base_agent(name: str) -> str:
+    """The agent of a per-model name: ``frontier+affordance[active-40]`` -> ``frontier+affordance``."""
+    return name.split("[", 1)[0]
+
+
+def model_agents(agents: tuple[str, ...], models: tuple[str, ...]) -> tuple[str, ...]:
+    """Each affordance agent once per named model (``agent[name]``), the others once, in order."""
+    return tuple(
+        named for a in agents for named in ((f"{a}[{m}]" for m in models) if a.endswith("+affordance") and models else (a,))
+    )
 
 
 @dataclass(frozen=True)
@@ -97,7 +114,7 @@ class EvalConfig:
         if bad_tasks or not self.tasks:
             problems.append(f"tasks must be among {', '.join(TASKS)}, got {', '.join(self.tasks) or 'none'}")
         for name in self.exploration_agents + self.navigation_agents:
-            if name not in AGENT_NAMES:
+            if base_agent(name) not in AGENT_NAMES:
                 problems.append(f"unknown agent {name!r} (expected one of {', '.join(AGENT_NAMES)})")
         if any(n.startswith("nav") for n in self.exploration_agents) or any(
             not n.startswith("nav") for n in self.navigation_agents
@@ -118,7 +135,7 @@ class EvalConfig:
         agents = (self.exploration_agents if "exploration" in self.tasks else ()) + (
             self.navigation_agents if "navigation" in self.tasks else ()
         )
-        return "segmentation" in self.tasks or any(a.endswith("+affordance") for a in agents)
+        return "segmentation" in self.tasks or any(base_agent(a).endswith("+affordance") for a in agents)
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -181,6 +198,23 @@ def model_affordance(path: str):
     return lambda rgbd: predict(model, rgbd)
 
 
+def parse_models(values: list[str]) -> str | dict[str, str] | None:
+    """``--model`` values: none, one checkpoint, or ``NAME=CKPT`` each (ordered) -> evaluate's ``model_path``."""
+    if not values:
+        return None
+    if len(values) == 1 and "=" not in values[0]:
+        return values[0]
+    models: dict[str, str] = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or not name or not path:
+            raise EvaluateError(f"--model {value!r}: with several models each is NAME=CKPT")
+        if name in models:
+            raise EvaluateError(f"--model {name!r} given twice")
+        models[name] = path
+    return models
+
+
 def relative_goal(start: tuple[float, float, float], goal: tuple[float, float]) -> tuple[float, float]:
     """``goal`` (world xy) in the start pose's frame: (forward, left) [m]."""
     dx, dy = goal[0] - start[0], goal[1] - start[1]
@@ -221,8 +255,8 @@ def _episode(unit: Unit) -> dict[str, Any]:
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path) if unit.agent.endswith("+affordance") else None
-    agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent)
+    affordance = model_affordance(unit.model_path) if base_agent(unit.agent).endswith("+affordance") else None
+    agent = make_agent(base_agent(unit.agent), affordance=affordance, seed=seed, config=config.agent)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
     scorer = GlobalMap(config.agent.map, info.true_pose[:2])  # coverage, measured at the true pose
@@ -346,6 +380,7 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
         tn += int((~pred & ~truth).sum())
     return {
         "task": "segmentation",
+        "model": unit.agent,  # the model's name; "" for a single unnamed model
         "map_seed": unit.map_seed,
         "split": hazard_split(world),
         "frames": config.segmentation_frames,
@@ -362,18 +397,24 @@ def _torch_threads() -> int | None:
     return None if torch is None else torch.get_num_threads()
 
 
-def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) -> list[Unit]:
-    """Every unit of the evaluation, in a fixed order."""
+def plan_units(config: EvalConfig, model_path: str | dict[str, str] | None, out_dir: str | Path) -> list[Unit]:
+    """Every unit of the evaluation, in a fixed order. ``model_path``: one checkpoint, or ``{name: checkpoint}``
+    with ``config``'s agents already named per model (:func:`model_agents`)."""
     seeds = parse_map_spec(config.maps)
+    models = model_path if isinstance(model_path, dict) else {"": model_path}
     units = []
-    base = dict(out_dir=str(out_dir), model_path=model_path, config=config)
+    base = dict(out_dir=str(out_dir), config=config)
+
+    def path_of(agent: str) -> str | None:  # agent[name] -> the checkpoint called name
+        return models[agent[agent.index("[") + 1 : -1]] if "[" in agent else models.get("")
+
     if "segmentation" in config.tasks:
-        units += [Unit("segmentation", s, **base) for s in seeds]
+        units += [Unit("segmentation", s, agent=name, model_path=path, **base) for name, path in models.items() for s in seeds]
     if "navigation" in config.tasks:
-        units += [Unit("navigation", s, agent=a, **base) for a in config.navigation_agents for s in seeds]
+        units += [Unit("navigation", s, agent=a, model_path=path_of(a), **base) for a in config.navigation_agents for s in seeds]
     if "exploration" in config.tasks:
         units += [
-            Unit("exploration", s, agent=a, run=r, **base)
+            Unit("exploration", s, agent=a, run=r, model_path=path_of(a), **base)
             for a in config.exploration_agents
             for s in seeds
             for r in range(config.runs)
@@ -383,21 +424,33 @@ def plan_units(config: EvalConfig, model_path: str | None, out_dir: str | Path) 
 
 def evaluate(
     config: EvalConfig,
-    model_path: str | Path | None,
+    model_path: str | Path | dict[str, str | Path] | None,
     out_dir: str | Path,
     *,
     workers: int = 1,
     quiet: bool = False,
 ) -> dict[str, Any]:
-    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report."""
+    """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+
+    ``model_path``: one checkpoint, or ``{name: checkpoint}`` (ordered; the first gives the headline ratios).
+    """
     out = Path(out_dir)
+    named = isinstance(model_path, dict)
+    paths = [str(p) for p in model_path.values()] if named else [] if model_path is None else [str(model_path)]
+    if named:
+        if not model_path or any(not n or not all(c.isalnum() or c in "-_.%" for c in n) for n in model_path):
+            raise EvaluateError(f"model names must be non-empty letters, digits, '-', '_', '.', '%', got {list(model_path)}")
+        names = tuple(model_path)
+        config = replace(config, exploration_agents=model_agents(config.exploration_agents, names),
+                         navigation_agents=model_agents(config.navigation_agents, names))
     if config.needs_model():
-        if model_path is None:
+        if not paths:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
         from l2m.models.inference import read_checkpoint
 
-        read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
-    model = None if model_path is None else str(model_path)
+        for path in paths:
+            read_checkpoint(path)  # fail now, with the checkpoint's own one-line message
+    model = {n: str(p) for n, p in model_path.items()} if named else paths[0] if paths else None
     units = plan_units(config, model, out)
     results = []
     threads = _torch_threads()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -11,7 +12,7 @@ import torch
 from l2m.datasets import replay_log as nav_topics
 from l2m.models.inference import CHECKPOINT_FORMAT
 from l2m.models.unet import build_model
-from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, relative_goal
+from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, parse_models, relative_goal
 from l2m.pipeline.nav.agents import make_agent
 from l2m.sim.env import Env
 from l2m.sim.rooms import build_room
@@ -128,3 +129,27 @@ def test_bad_settings_are_refused_in_one_line(tmp_path):
         evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
     with pytest.raises(Exception, match="no such checkpoint"):
         evaluate(EvalConfig(maps="1000"), tmp_path / "missing.pt", tmp_path, quiet=True)
+
+
+def test_two_models_run_every_affordance_agent_once_each_and_share_one_report(tmp_path, tiny_checkpoint):
+    other = tmp_path / "other.pt"
+    torch.manual_seed(1)
+    ckpt = torch.load(tiny_checkpoint, weights_only=True)
+    ckpt["model"] = build_model("unet-small").state_dict()
+    torch.save(ckpt, other)
+    config = dataclasses.replace(TINY, replays=False)
+    report = evaluate(config, parse_models([f"random-20={tiny_checkpoint}", f"active-40={other}"]), tmp_path, quiet=True)
+    named = ("frontier+affordance[random-20]", "frontier+affordance[active-40]")
+    assert set(report["exploration"]["all"]) == {"frontier", *named}
+    assert set(report["navigation"]["all"]) == {"nav", "nav+affordance[random-20]", "nav+affordance[active-40]"}
+    assert set(report["segmentation_by_model"]) == {"random-20", "active-40"}
+    assert report["segmentation"] == report["segmentation_by_model"]["random-20"]  # the headline's model is the first
+    assert report["segmentation_by_model"]["random-20"] != report["segmentation_by_model"]["active-40"]
+    first = report["ratios"]["exploration"]["dense"]["frontier+affordance[random-20]"]
+    assert report["exploration_dense_ratio"] == first
+    assert report["navigation_success_ratio"] == report["ratios"]["navigation"]["all"]["nav+affordance[random-20]"]
+    md = (tmp_path / "report.md").read_text()
+    for name in (*named, "| random-20 | all |", "| active-40 | all |", "random-20 = `"):
+        assert name in md
+    with pytest.raises(EvaluateError, match="NAME=CKPT"):
+        parse_models([str(tiny_checkpoint), f"b={other}"])

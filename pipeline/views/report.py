@@ -14,6 +14,9 @@ Keys of the report (all numbers are plain JSON):
   over ``frontier``, explored area) and ``navigation_success_ratio``
   (``nav+affordance`` over ``nav``, success rate over all maps) at the top level.
   A ratio over a baseline of 0 is ``null``.
+- Several models (agents named ``agent[model]``): ratios are per named agent, the
+  headline ratios and ``segmentation`` are the first model's, and
+  ``segmentation_by_model[model][split]`` holds every model's.
 """
 
 from __future__ import annotations
@@ -27,8 +30,18 @@ import numpy as np
 SPLITS = ("dense", "sparse", "all")
 
 
+def _base(agent: str) -> str:
+    """``frontier+affordance[active-40]`` -> ``frontier+affordance``: the agent without its model's name."""
+    return agent.split("[", 1)[0]
+
+
 def _twin(agent: str) -> str:
-    return agent.removesuffix("+affordance")
+    return _base(agent).removesuffix("+affordance")
+
+
+def _first(agents, base: str) -> str:
+    """The first model's name of agent ``base`` (the headline's), ``base`` itself with one unnamed model."""
+    return next((a for a in agents if _base(a) == base), base)
 
 
 def _ratio(num: float | None, den: float | None) -> float | None:
@@ -101,10 +114,10 @@ def _navigation(results: list[dict], config) -> dict:
     return out
 
 
-def _segmentation(results: list[dict]) -> dict:
+def _segmentation(results: list[dict], model: str = "") -> dict:
     out = {}
     for split in SPLITS:
-        rs = [r for r in results if r["task"] == "segmentation" and _in(r, split)]
+        rs = [r for r in results if r["task"] == "segmentation" and r.get("model", "") == model and _in(r, split)]
         if not rs:
             continue
         tp, fp, fn = (sum(r[k] for r in rs) for k in ("tp", "fp", "fn"))
@@ -125,26 +138,30 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     ratios: dict[str, Any] = {"exploration": {}, "navigation": {}}
     for split, agents in exploration.items():
         for agent, row in agents.items():
-            if agent.endswith("+affordance") and _twin(agent) in agents:
+            if _base(agent).endswith("+affordance") and _twin(agent) in agents:
                 ratios["exploration"].setdefault(split, {})[agent] = _ratio(row["area_mean"], agents[_twin(agent)]["area_mean"])
     for split, agents in navigation.items():
         for agent, row in agents.items():
-            if agent.endswith("+affordance") and _twin(agent) in agents:
+            if _base(agent).endswith("+affordance") and _twin(agent) in agents:
                 ratios["navigation"].setdefault(split, {})[agent] = _ratio(row["success_rate"], agents[_twin(agent)]["success_rate"])
     maps: dict[str, list[int]] = {"dense": [], "sparse": []}
     for r in results:
         if r["map_seed"] not in maps[r["split"]]:
             maps[r["split"]].append(r["map_seed"])
+    models = list(dict.fromkeys(r.get("model", "") for r in results if r["task"] == "segmentation"))
+    explorer, navigator = _first(config.exploration_agents, "frontier+affordance"), _first(config.navigation_agents, "nav+affordance")
     report = {
         "maps": {k: sorted(v) for k, v in maps.items()},
         "exploration": exploration,
         "navigation": navigation,
-        "segmentation": _segmentation(results),
+        "segmentation": _segmentation(results, models[0] if models else ""),
         "ratios": ratios,
-        "exploration_dense_ratio": ratios["exploration"].get("dense", {}).get("frontier+affordance"),
-        "exploration_sparse_ratio": ratios["exploration"].get("sparse", {}).get("frontier+affordance"),
-        "navigation_success_ratio": ratios["navigation"].get("all", {}).get("nav+affordance"),
+        "exploration_dense_ratio": ratios["exploration"].get("dense", {}).get(explorer),
+        "exploration_sparse_ratio": ratios["exploration"].get("sparse", {}).get(explorer),
+        "navigation_success_ratio": ratios["navigation"].get("all", {}).get(navigator),
     }
+    if any(models):
+        report["segmentation_by_model"] = {m: _segmentation(results, m) for m in models}
     return report
 
 
@@ -159,7 +176,9 @@ def _fmt(x: Any, digits: int = 2) -> str:
 def write_markdown(report: dict[str, Any]) -> str:
     """report.md: the headline ratios, then a table per task."""
     lines = ["# Evaluation report", ""]
-    if report.get("model"):
+    if isinstance(report.get("model"), dict):
+        lines += ["Models (the headline is the first's): " + ", ".join(f"{n} = `{p}`" for n, p in report["model"].items()), ""]
+    elif report.get("model"):
         lines += [f"Model: `{report['model']}`", ""]
     maps = report["maps"]
     lines += [f"Maps: hazard-dense {maps['dense']}, hazard-sparse {maps['sparse']}.", ""]
@@ -194,11 +213,12 @@ def write_markdown(report: dict[str, Any]) -> str:
         lines += ["", "![success vs damage](success_vs_damage.png)", ""]
     if report["segmentation"]:
         lines += ["## Segmentation (non-navigable class, P > 0.5, against ground truth)", ""]
-        lines += ["| split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|"]
-        for split, row in report["segmentation"].items():
-            lines.append(
-                f"| {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} |"
-            )
+        lines += ["| model | split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        for model, rows in report.get("segmentation_by_model", {"": report["segmentation"]}).items():
+            for split, row in rows.items():
+                lines.append(
+                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} |"
+                )
         lines.append("")
     return "\n".join(lines)
 
