@@ -161,6 +161,43 @@ def loop(
     typer.echo(f"wrote {out / 'loop.json'}; the last model is {out / report['rounds'][-1]['checkpoint']}")
 
 
+@app.command("compare-sampling")
+def compare_sampling(
+    out: Path = typer.Option(..., "--out", help="directory: active/ and random/ loops, eval/ with the one report"),
+    scale: float = typer.Option(0.05, help="budget as a fraction of the paper's 100k frames"),
+    maps: str = typer.Option("train", help="map seeds the walks sample"),
+    resolution: str = typer.Option("96x72", help="camera image WxH"),
+    epochs: int = typer.Option(5, help="training epochs of every model"),
+    threads: int = typer.Option(0, help="torch compute threads for training (0 = one per core)"),
+    eval_maps: str = typer.Option("test", help="map seeds of the evaluation"),
+    runs: int = typer.Option(5, help="exploration episodes per map"),
+    exploration_steps: int = typer.Option(2000, help="steps per exploration episode"),
+    navigation_steps: int = typer.Option(1000, help="steps per navigation trial"),
+    workers: int = typer.Option(1, help="processes"),
+    quiet: bool = typer.Option(False, help="no progress bar"),
+) -> None:
+    """The paper's comparison: random at 20 % and 100 % of a budget, active at 40 % and 100 %, in one report."""
+    from l2m.datasets.errors import DatasetError
+    from l2m.models import ModelError
+    from l2m.pipeline.collect import CollectError
+    from l2m.pipeline.compare_sampling import CompareConfig
+    from l2m.pipeline.compare_sampling import compare_sampling as run_compare
+    from l2m.pipeline.evaluate import EvalConfig, EvaluateError
+    from l2m.pipeline.loop import LoopError
+    from l2m.pipeline.train import TrainConfig, TrainError
+
+    try:
+        config = CompareConfig(
+            scale=scale, maps=maps, resolution=resolution, workers=workers,
+            train=TrainConfig(epochs=epochs, threads=threads),
+            eval=EvalConfig(maps=eval_maps, runs=runs, exploration_steps=exploration_steps, navigation_steps=navigation_steps),
+        )
+        run_compare(config, out, quiet=quiet)
+    except (LoopError, CollectError, TrainError, EvaluateError, ModelError, DatasetError, ValueError, OSError) as exc:
+        fail(str(exc))
+    typer.echo(f"wrote {out / 'eval' / 'report.md'} ({config.budget} frames budget)")
+
+
 @app.command()
 def evaluate(
     model: list[str] = typer.Option(None, "--model", help="checkpoint written by train (best.pt), needed by the affordance agents and segmentation; or NAME=CKPT, repeated: every affordance agent once per model, the first gives the headline"),

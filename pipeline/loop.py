@@ -23,7 +23,8 @@ schedule instead of a cosine tail restarted on a model fitted to less data.
 Frame budget: the round's collect units (one map, ``walks_per_file`` walks) are
 taken in a fixed order, the first block of every map, then the second block of
 every map, and so on; the round is the shortest prefix of that order whose
-frames reach the budget. Units are run ``workers`` at a time and any beyond the
+frames reach the budget and that walks at least two maps (training holds out
+whole maps for validation). Units are run ``workers`` at a time and any beyond the
 prefix are deleted, so the round's logs do not depend on the worker count or on
 where a run was killed. Walk seeds are ``seed + K`` (each round walks from new
 starts). Resuming reuses collect's, label's and train's own resume: finished
@@ -142,15 +143,19 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
     logs = round_dir(out, k) / "logs"
     units = sorted(plan_units(_collect_config(config, out, k), logs), key=lambda u: u.first_walk)  # stable: block, then map
     budget, frames, kept, i = config.budget(k), 0, [], 0
+
+    def short() -> bool:  # of frames, or of maps to hold one out
+        return frames < budget or len({u.map_seed for u, _ in kept}) < 2
+
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task(f"round {k}: collect frames", total=budget, rate="")
-        while frames < budget:
+        while short():
             block, i = units[i : i + config.workers], i + config.workers
             counts = {u.path: c for u in block if (c := finished_counts(u)) is not None}
             todo = [u for u in block if u.path not in counts]
             counts.update((u.path, c) for u, c in run_units(collect_unit, todo, config.workers))
             for unit in block:
-                if frames < budget:
+                if short():
                     kept.append((unit, counts[unit.path]))
                     frames += counts[unit.path]["frames"]
             progress.update(task, completed=min(frames, budget))

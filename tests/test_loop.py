@@ -76,3 +76,15 @@ def test_a_loop_directory_is_refused_to_another_configuration_and_bad_settings_i
     (tmp_path / "loop.json").write_text(json.dumps({"config": {"other": 1}, "rounds": []}))
     with pytest.raises(LoopError, match="another configuration"):
         loop(TINY, tmp_path, quiet=True)
+
+
+def test_the_comparison_builds_the_papers_four_budgets():
+    from l2m.pipeline.compare_sampling import CompareConfig
+
+    loops = CompareConfig(scale=0.01).loops()  # 1k frames
+    active, random = loops["active"], loops["random"]
+    assert [active.budget(k) for k in range(active.rounds + 1)] == [200] * 5  # random 20 %, then 4 x 20 % active
+    assert random.rounds == 0 and random.budget(0) == 1000  # random 100 %
+    assert random.seed == active.seed and random.maps == active.maps and random.train == active.train
+    with pytest.raises(LoopError, match="scale"):
+        CompareConfig(scale=0.0)
