@@ -266,20 +266,21 @@ def view(
     out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
     map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
     dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
-    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
+    model: list[str] = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset; or NAME=CKPT, repeated: the models side by side on the same frames"),
     frames: int = typer.Option(8, help="frames to picture from a dataset"),
 ) -> None:
     """Write pictures of maps, labelled frames or a model's predictions.
 
     --map: a top-down map and a first-person walk (RGB | depth | ground truth).
     --dataset: labelled frames, navigable green, non-navigable red (the paper's Fig. 3).
-    --model with --dataset: predictions beside the labels and the ground truth.
+    --model with --dataset: predictions beside the labels and the ground truth;
+    several --model NAME=CKPT: every model's prediction side by side (the paper's Fig. 8).
     """
     from l2m.datasets.errors import DatasetError
 
     if map_spec is None and dataset is None:
         fail("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
-    if model is not None and dataset is None:
+    if model and dataset is None:
         fail("--model needs --dataset: the frames to predict on")
     written = []
     if map_spec is not None:
@@ -293,13 +294,18 @@ def view(
         for seed in seeds:
             written += view_map(seed, out)
     try:
-        if model is not None:
-            from l2m.models.inference import ModelError
-            from l2m.pipeline.views.predictions import render_predictions
+        if model:
+            from l2m.pipeline.evaluate import EvaluateError, parse_models
+            from l2m.pipeline.views.compare_models import render_model_comparison
+            from l2m.pipeline.views.predictions import ViewError, render_predictions
 
             try:
-                written += render_predictions(model, dataset, out, n=frames)
-            except ModelError as exc:
+                models = parse_models(model)
+                if isinstance(models, dict):
+                    written += render_model_comparison(models, dataset, out, n=frames)
+                else:
+                    written += render_predictions(models, dataset, out, n=frames)
+            except (EvaluateError, ViewError) as exc:
                 fail(str(exc))
         elif dataset is not None:
             from l2m.pipeline.views.label_frames import render_label_frames

@@ -218,3 +218,22 @@ def test_render_predictions_writes_one_png_per_held_out_frame(dataset: Path, tmp
     only_train = write_dataset(tmp_path / "train-only", maps=report["train_maps"], frames_per_map=2)
     with pytest.raises(ViewError, match="every map was used"):
         render_predictions(tmp_path / "run" / "best.pt", only_train, tmp_path / "view2")
+
+
+def test_view_compares_models_side_by_side_on_the_same_held_out_frames(dataset: Path, tmp_path: Path) -> None:
+    import cv2
+    from l2m.pipeline.views.compare_models import render_model_comparison
+    from l2m.pipeline.views.predictions import SCALE, ViewError
+
+    first = train(TrainConfig(**{**TINY, "epochs": 1}), dataset, tmp_path / "a", quiet=True)
+    train(TrainConfig(**{**TINY, "epochs": 1, "seed": 1}), dataset, tmp_path / "b", quiet=True)  # same split, other weights
+    models = {"round-0": tmp_path / "a" / "best.pt", "round-1": tmp_path / "b" / "best.pt"}
+    paths = render_model_comparison(models, dataset, tmp_path / "view", n=2)
+    assert [p.name for p in paths] == ["compare-000.png", "compare-001.png"]
+    picture = cv2.imread(str(paths[0]))
+    assert picture.shape[1] == (2 + len(models)) * 32 * SCALE  # rgb | ground truth | one panel per model
+    w = 32 * SCALE
+    assert not np.array_equal(picture[20:, 2 * w : 3 * w], picture[20:, 3 * w : 4 * w])  # two models, two predictions
+    only_train = write_dataset(tmp_path / "train-only", maps=first["train_maps"], frames_per_map=2)
+    with pytest.raises(ViewError, match="every map was used"):
+        render_model_comparison(models, only_train, tmp_path / "view2")

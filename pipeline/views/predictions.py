@@ -28,40 +28,47 @@ class ViewError(Exception):
     """The pictures cannot be drawn (bad checkpoint, no held-out frames); one-line message."""
 
 
-def prediction_panels(rgbd: np.ndarray, label: np.ndarray, gt: np.ndarray, prob: np.ndarray) -> np.ndarray:
-    """One BGR picture for a frame: rgbd (4, H, W), label and gt (H, W) uint8, prob (H, W) in [0, 1]."""
-    rgb = np.clip(rgbd[:3].transpose(1, 2, 0) * 255, 0, 255).astype(np.uint8)[..., ::-1]
-    depth = rgbd[3]
-    near_far = depth / max(float(depth.max()), 1e-6)
-    depth_bgr = cv2.applyColorMap((255 * (1 - near_far)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
-    prob_bgr = cv2.applyColorMap((255 * prob).astype(np.uint8), cv2.COLORMAP_INFERNO)
-    overlay = (0.5 * rgb + 0.5 * np.where(prob[..., None] > 0.5, LABEL_BGR[2], LABEL_BGR[1])).astype(np.uint8)
-    panels = [rgb, depth_bgr, LABEL_BGR[np.minimum(label, 2)], prob_bgr, overlay, GT_BGR[np.minimum(gt, 1)]]
-    h, w = label.shape
+def rgb_bgr(rgbd: np.ndarray) -> np.ndarray:
+    """The BGR camera image of an rgbd (4, H, W) input."""
+    return np.clip(rgbd[:3].transpose(1, 2, 0) * 255, 0, 255).astype(np.uint8)[..., ::-1]
+
+
+def prob_bgr(prob: np.ndarray) -> np.ndarray:
+    """P(non-navigable) (H, W) in [0, 1] as an inferno picture: dark navigable, bright not."""
+    return cv2.applyColorMap((255 * prob).astype(np.uint8), cv2.COLORMAP_INFERNO)
+
+
+def panel_strip(panels: list[np.ndarray], names: list[str]) -> np.ndarray:
+    """(H, W, 3) BGR panels side by side, each drawn SCALE x larger, under a strip of captions."""
+    h, w = panels[0].shape[:2]
     row = np.concatenate([cv2.resize(np.ascontiguousarray(p), (w * SCALE, h * SCALE), interpolation=cv2.INTER_NEAREST) for p in panels], axis=1)
     header = np.full((HEADER, row.shape[1], 3), 20, np.uint8)
-    for i, name in enumerate(PANELS):
+    for i, name in enumerate(names):
         cv2.putText(header, name, (i * w * SCALE + 3, HEADER - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (230, 230, 230), 1, cv2.LINE_AA)
     return np.concatenate([header, row], axis=0)
 
 
-def render_predictions(model_path: str | Path, dataset_dir: str | Path, out_dir: str | Path, n: int = 8) -> list[Path]:
-    """Write ``n`` PNGs of predictions on frames of maps the model was not trained on; return their paths.
+def prediction_panels(rgbd: np.ndarray, label: np.ndarray, gt: np.ndarray, prob: np.ndarray) -> np.ndarray:
+    """One BGR picture for a frame: rgbd (4, H, W), label and gt (H, W) uint8, prob (H, W) in [0, 1]."""
+    rgb = rgb_bgr(rgbd)
+    depth = rgbd[3]
+    near_far = depth / max(float(depth.max()), 1e-6)
+    depth_bgr = cv2.applyColorMap((255 * (1 - near_far)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+    overlay = (0.5 * rgb + 0.5 * np.where(prob[..., None] > 0.5, LABEL_BGR[2], LABEL_BGR[1])).astype(np.uint8)
+    panels = [rgb, depth_bgr, LABEL_BGR[np.minimum(label, 2)], prob_bgr(prob), overlay, GT_BGR[np.minimum(gt, 1)]]
+    return panel_strip(panels, list(PANELS))
 
-    Frames are spread evenly over the held-out maps' frames (in dataset order).
-    """
+
+def held_out_frames(checkpoints: dict[str, dict], dataset_dir: str | Path, n: int) -> list[dict]:
+    """``n`` frames of ``dataset_dir``'s maps that none of ``checkpoints`` (name -> checkpoint dict) was trained on,
+    spread evenly over those maps' frames (in dataset order)."""
     if n < 1:
         raise ViewError(f"n must be >= 1, got {n}")
-    try:
-        ckpt = read_checkpoint(model_path)
-    except ModelError as exc:
-        raise ViewError(str(exc)) from None
-    model = model_from_checkpoint(ckpt)
     info = open_dataset(dataset_dir)
-    trained_on = set(ckpt.get("maps", {}).get("train", []))
+    trained_on = {m for ckpt in checkpoints.values() for m in ckpt.get("maps", {}).get("train", [])}
     held_out = sorted(m for m in info.map_seeds if m not in trained_on)
     if not held_out:
-        raise ViewError(f"{dataset_dir}: every map was used to train {model_path}; view needs frames of other maps")
+        raise ViewError(f"{dataset_dir}: every map was used to train {', '.join(checkpoints)}; view needs frames of other maps")
     stride = max(1, info.num_rows * len(held_out) // max(1, len(info.map_seeds)) // n)
     frames = []
     for i, frame in enumerate(ShardDataset(dataset_dir, maps=held_out, shuffle=False, seed=0)):
@@ -71,16 +78,34 @@ def render_predictions(model_path: str | Path, dataset_dir: str | Path, out_dir:
                 break
     if not frames:
         raise ViewError(f"{dataset_dir}: the held-out maps {held_out} hold no frames")
+    return frames
+
+
+def load_checkpoints(models: dict[str, str | Path]) -> dict[str, dict]:
+    """name -> checkpoint dict; a bad checkpoint is a one-line ViewError."""
+    try:
+        return {name: read_checkpoint(path) for name, path in models.items()}
+    except ModelError as exc:
+        raise ViewError(str(exc)) from None
+
+
+def write_png(picture: np.ndarray, path: Path) -> Path:
+    ok, png = cv2.imencode(".png", picture)
+    if not ok:
+        raise ViewError(f"could not encode the picture {path.name}")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(png.tobytes())
+    return path
+
+
+def render_predictions(model_path: str | Path, dataset_dir: str | Path, out_dir: str | Path, n: int = 8) -> list[Path]:
+    """Write ``n`` PNGs of predictions on frames of maps the model was not trained on; return their paths."""
+    ckpt = load_checkpoints({str(model_path): model_path})[str(model_path)]
+    model = model_from_checkpoint(ckpt)
+    frames = held_out_frames({str(model_path): ckpt}, dataset_dir, n)
     probs = predict(model, torch.stack([f["rgbd"] for f in frames])).numpy()  # (n, H, W)
     out = Path(out_dir)
-    paths = []
-    for i, (frame, prob) in enumerate(zip(frames, probs)):
-        picture = prediction_panels(frame["rgbd"].numpy(), frame["label"].numpy(), frame["gt"].numpy(), prob)
-        ok, png = cv2.imencode(".png", picture)
-        if not ok:
-            raise ViewError(f"could not encode the picture of frame {i}")
-        path = out / f"prediction-{i:03d}.png"
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(png.tobytes())
-        paths.append(path)
-    return paths
+    return [
+        write_png(prediction_panels(frame["rgbd"].numpy(), frame["label"].numpy(), frame["gt"].numpy(), prob), out / f"prediction-{i:03d}.png")
+        for i, (frame, prob) in enumerate(zip(frames, probs))
+    ]
