@@ -39,11 +39,12 @@ def test_a_tiny_loop_runs_and_resumes_after_a_kill_to_the_same_bytes(tmp_path):
         assert (whole / r["checkpoint"]).is_file()
     # Each round trains on everything so far.
     assert [r["dataset_frames"] for r in rows] == [sum(r["frames"] for r in rows[: k + 1]) for k in range(3)]
-    # The budget is the shortest prefix of units reaching it: dropping the last unit falls short.
+    # A round is the shortest prefix of units reaching the budget on two maps or more.
     for k, r in enumerate(rows):
         logs = sorted((whole / f"round-{k}" / "logs").glob("*.mcap"), key=lambda p: (p.name[6:], p.name[:5]))  # walk, then map
         frames = [int(read_metadata(p)[COUNTS_NAME]["frames"]) for p in logs]
-        assert len(logs) == r["walks"] and sum(frames) == r["frames"] >= 30 > sum(frames[:-1])
+        assert len(logs) == r["walks"] and sum(frames) == r["frames"] >= 30 and len({p.name[:5] for p in logs}) >= 2
+        assert sum(frames[:-1]) < 30 or len({p.name[:5] for p in logs[:-1]}) < 2  # one unit less falls short
     assert rows[1]["sampled_with"] == "round-0/model/best.pt"
     assert json.loads((whole / "loop.json").read_text())["rounds"] == rows
     expected = outputs(whole)

@@ -6,12 +6,15 @@ with the one camera model, and :func:`entropy_cost` turns it into a cost map
 whose cost *falls* as the prediction's entropy rises: 1 at P = 0.5, ``1 +
 entropy_weight`` at P = 0 or 1. Centre-scanline obstacles stay impassable and
 floor the model never saw costs as much as a confident prediction, so the plan
-stays on what the model judged. The goal is drawn exactly as a random walk draws
-it (a floor point of the first view, :class:`~l2m.pipeline.nav.walk_policy.RandomGoalWalk`);
-the walk then follows the minimum-cost A* path to it (``plan_path``, the planner
-stack's search) with the planner stack's :class:`~l2m.pipeline.nav.locomotion.PathFollower`.
+stays on what the model judged. ``goal_candidates`` goals are drawn exactly as
+a random walk draws its one (floor points of the first view,
+:class:`~l2m.pipeline.nav.walk_policy.RandomGoalWalk`), the minimum-cost A* path
+(``plan_path``, the planner stack's search) is planned to each, and the walk
+follows the path of the lowest cost per cell, the one with the most entropy per
+step, with the planner stack's :class:`~l2m.pipeline.nav.locomotion.PathFollower`.
 Minimising this cost is maximising the label entropy along the path: the walk
-goes out of its way to step on what the model cannot tell apart.
+goes out of its way to step on what the model cannot tell apart. With one
+candidate the goal is the random walk's and only the path differs.
 
 The path is planned once, from the first-step map, as in the paper. Re-planning
 on later frames would need a prediction per step (17x the model calls) and
@@ -37,7 +40,7 @@ from l2m.sim.types import Feedback, Observation
 
 from .locomotion import LocomotionConfig, PathFollower
 from .mapping import GlobalMap, MapConfig
-from .planning import PlannerConfig, plan_path
+from .planning import Plan, PlannerConfig, plan_path
 from .walk_policy import RandomGoalWalk, WalkConfig
 
 Affordance = Callable[[np.ndarray], np.ndarray]  # (H, W, 4) rgbd float32 -> (H, W) P(non-navigable)
@@ -48,7 +51,8 @@ class ActiveWalkConfig:
     """The entropy cost map and the plan of an active walk."""
 
     entropy_weight: float = 10.0  # extra cost of a cell the model is sure of (P = 0 or 1), over 1 at P = 0.5
-    goal_tries: int = 5  # goals drawn from the first view until one is reachable; then another start
+    goal_candidates: int = 8  # goals drawn from the first view; the walk takes the one of least cost per path cell
+    goal_tries: int = 5  # further goals drawn while none is reachable; then another start
     # A walk never leaves ~8 m of its start (goals are <= 6 m away): a 16 m map keeps A* cheap.
     map: MapConfig = field(default_factory=lambda: MapConfig(size_cells=128))
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -58,8 +62,8 @@ class ActiveWalkConfig:
         problems = []
         if not self.entropy_weight > 0:
             problems.append(f"entropy_weight must be > 0, got {self.entropy_weight}")
-        if self.goal_tries < 1:
-            problems.append(f"goal_tries must be >= 1, got {self.goal_tries}")
+        if self.goal_tries < 1 or self.goal_candidates < 1:
+            problems.append(f"goal_tries and goal_candidates must be >= 1, got {self.goal_tries}, {self.goal_candidates}")
         if problems:
             raise ValueError("invalid ActiveWalkConfig: " + "; ".join(problems))
 
@@ -120,16 +124,23 @@ class ActiveEntropyWalk:
         self._bumps_in_a_row = 0
 
     def reset(self, obs: Observation) -> tuple[float, float, float] | None:
-        """Predict, map, draw a goal and plan to it; returns the goal pose (x, y, bearing from the start),
-        or None when no reachable goal was found (the caller picks another start)."""
+        """Predict, map, draw goals, plan to each and follow the plan of least cost per cell; returns its goal
+        pose (x, y, bearing from the start), or None when no reachable goal was found (the caller picks another start)."""
         self.map_first_view(obs)
-        for _ in range(self.active.goal_tries):
+        best, best_plan, best_cost, draws = None, None, math.inf, 0
+        while draws < self.active.goal_candidates or (best is None and draws < self.active.goal_candidates + self.active.goal_tries):
             goal = self._goals.reset(obs)
+            draws += 1
             if goal is None:
                 return None
-            if self.plan_to(obs.odometry, goal[:2]):
-                return goal
-        return None
+            plan = self._plan(obs.odometry, goal[:2])
+            per_cell = math.inf if plan is None else plan.cost / max(len(plan.cells) - 1, 1)
+            if per_cell < best_cost:  # strictly: the earliest draw wins a tie
+                best, best_plan, best_cost = goal, plan, per_cell
+        if best is None:
+            return None
+        self._follow(best_plan, best[:2])
+        return best
 
     def map_first_view(self, obs: Observation) -> None:
         """The model's prediction of the first view, on the ground plane, and its entropy cost map."""
@@ -146,18 +157,23 @@ class ActiveEntropyWalk:
     def plan_to(self, pose: tuple[float, float, float], goal_xy: tuple[float, float]) -> bool:
         """Plan the minimum-cost path from ``pose`` to ``goal_xy`` [m] on the first view's cost map and
         start following it; False (and no plan) when A* finds none."""
-        grid = self.map.grid
-        start = tuple(int(v) for v in grid.to_cell(np.asarray(pose[:2])))
-        cell = tuple(int(v) for v in grid.to_cell(np.asarray(goal_xy)))
-        plan = plan_path(self.cost_map, start, cell, grid.cell_size, self.active.planner)
-        if plan is None:
-            return False
+        plan = self._plan(pose, goal_xy)
+        if plan is not None:
+            self._follow(plan, goal_xy)
+        return plan is not None
+
+    def _follow(self, plan: Plan, goal_xy: tuple[float, float]) -> None:
         self.goal = (float(goal_xy[0]), float(goal_xy[1]))
-        self.path = grid.to_world(plan.waypoints)
+        self.path = self.map.grid.to_world(plan.waypoints)
         self.path[-1] = self.goal  # end on the goal itself, not its cell's centre
         self.follower.reset(0)
         self.follower.set_path(self.path)
-        return True
+
+    def _plan(self, pose: tuple[float, float, float], goal_xy: tuple[float, float]) -> Plan | None:
+        grid = self.map.grid
+        start = tuple(int(v) for v in grid.to_cell(np.asarray(pose[:2])))
+        cell = tuple(int(v) for v in grid.to_cell(np.asarray(goal_xy)))
+        return plan_path(self.cost_map, start, cell, grid.cell_size, self.active.planner)
 
     def act(self, obs: Observation, feedback: Feedback) -> tuple[int | None, str]:
         """Next action along the plan; ``(None, end)`` with end in {"reached", "stuck", "timeout"}, as the random walk."""
