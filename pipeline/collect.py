@@ -31,6 +31,7 @@ from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.manifest import sha256_file
 from l2m.datasets.mcap.reader import read_metadata
 from l2m.datasets.replay_log import PlanLogWriter
+from l2m.errors import L2MError, invalid
 from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
@@ -39,10 +40,11 @@ from l2m.sim.maps import parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
 from l2m.sim.world import WorldMap
 
-from .executor import run_units
+from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.active_walk import ActiveEntropyWalk, ActiveWalkConfig
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
+from .stage import execution, is_done, recipe_of
 
 REPORT_NAME = "collect.json"
 START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands
@@ -50,13 +52,13 @@ ACTIVE = "active"  # the policy that needs a model (nav/active_walk.py); the oth
 WALK_POLICIES = (*POLICIES, ACTIVE)
 
 
-class CollectError(Exception):
+class CollectError(L2MError):
     """The output directory holds logs that this configuration would not write."""
 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """What to collect. Every field but ``workers`` is recorded in each log's metadata."""
+    """What to collect. What shapes a log's bytes is recorded in its metadata (:attr:`CollectUnit.recipe`)."""
 
     maps: str = "train"  # map seeds: "train" (0-59), "test" (1000-1014), "A-B" or "A,B,C"
     walks_per_map: int = 20  # walks on each map (a walk is ~17 frames at the default WalkConfig)
@@ -64,11 +66,13 @@ class CollectConfig:
     resolution: str = "96x72"  # camera image WxH [px]
     seed: int = 0  # base seed: starts, goals and sensor noise derive from (seed, map, walk)
     policy: str = "random"  # walk policy, one of WALK_POLICIES
-    model: str | None = None  # checkpoint of the seed model, for policy "active" only (its sha256 is recorded)
+    model: str = ""  # seed model checkpoint, for policy active only (its sha256 is in the recipe)
     walk: WalkConfig = field(default_factory=WalkConfig)
     active: ActiveWalkConfig = field(default_factory=ActiveWalkConfig)  # policy "active" only
     flush_every: int = 8  # frames per MCAP chunk: a killed collect loses at most these of a file
-    workers: int = 1  # processes (execution only: never changes the output bytes)
+    workers: int = execution(1)
+    ray: str = execution("")
+    overwrite: bool = execution(False)
 
     def __post_init__(self) -> None:
         problems = []
@@ -86,12 +90,13 @@ class CollectConfig:
             problems.append(f"seed must be >= 0, got {self.seed}")
         if self.policy not in WALK_POLICIES:
             problems.append(f"unknown policy {self.policy!r}: expected one of {', '.join(WALK_POLICIES)}")
-        elif (self.policy == ACTIVE) != (self.model is not None):
-            problems.append(f"policy {self.policy!r} " + ("needs a model checkpoint (--model)" if self.model is None else "takes no model"))
+        elif (self.policy == ACTIVE) != bool(self.model):
+            problems.append(f"policy {self.policy!r} " + ("takes no model" if self.model else "needs a model checkpoint (--model)"))
         if self.flush_every < 1 or self.workers < 1:
             problems.append(f"flush_every and workers must be >= 1, got {self.flush_every}, {self.workers}")
-        if problems:
-            raise ValueError("invalid collect config: " + "; ".join(problems))
+        if ray_address_problem(self.ray):
+            problems.append(ray_address_problem(self.ray))
+        invalid("collect config", problems)
 
     @property
     def map_seeds(self) -> list[int]:
@@ -116,7 +121,11 @@ class CollectUnit:
 
     @property
     def recipe(self) -> dict:
-        """Everything that determines this file's bytes; stored as the log's ``config`` metadata."""
+        """Everything that determines this file's bytes; stored as the log's ``config`` metadata.
+
+        A unit's own recipe, not the whole config: the map is the file's ``map_seed``
+        metadata, and ``maps`` or ``walks_per_map`` only choose which files exist.
+        """
         cfg = self.config
         return {
             "stage": "collect",
@@ -126,14 +135,14 @@ class CollectUnit:
             "env": dataclasses.asdict(cfg.env_config),
             "flush_every": cfg.flush_every,
             "walks": [self.first_walk, self.first_walk + self.num_walks - 1],
-        } | ({"model_sha256": self.model_sha256, "active": dataclasses.asdict(cfg.active)} if cfg.policy == ACTIVE else {})
+        } | ({"model_sha256": self.model_sha256, "active": recipe_of(cfg.active)} if cfg.policy == ACTIVE else {})
 
 
 def plan_units(config: CollectConfig, out_dir: str | Path) -> list[CollectUnit]:
     """The work units of ``config``, in map then walk order."""
     out_dir = Path(out_dir)
     model_sha256 = ""
-    if config.model is not None:
+    if config.model:
         if not Path(config.model).is_file():
             raise CollectError(f"{config.model}: no such model checkpoint")
         from l2m.models.inference import ModelError, read_checkpoint  # torch, for active walks only
@@ -251,11 +260,8 @@ def finished_counts(unit: CollectUnit) -> dict[str, int] | None:
     info, counts = meta.get(METADATA_NAME), meta.get(COUNTS_NAME)
     if info is None or counts is None:
         return None
-    if json.loads(info.get("config", "null")) != json.loads(json.dumps(unit.recipe)):  # as stored: tuples are lists
-        raise CollectError(
-            f"{path}: collected with another configuration than this run's; "
-            "use a new output directory or delete the file"
-        )
+    if not is_done(path, json.loads(info.get("config", "null")), unit.recipe, overwrite=unit.config.overwrite):
+        return None
     return {k: int(v) for k, v in counts.items()}
 
 
@@ -263,6 +269,9 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
 
     Finished files are skipped, so calling it again resumes an interrupted run.
+    Units that fail every attempt are listed under ``failed`` in the report and
+    named in a :class:`CollectError` raised once the others are written; a re-run
+    collects only them.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -276,6 +285,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         )
     totals: dict[str, int] = {}
     files_skipped = frames_now = 0
+    failed = []
     todo = []
     for unit in units:
         counts = finished_counts(unit)
@@ -290,7 +300,12 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
         # walks already on disk start the bar without counting towards the speed, hence the ETA
         total = config.walks_per_map * len(config.map_seeds)
         task = progress.add_task("collect walks", total=total, completed=totals.get("walks", 0), rate="")
-        for unit, counts in run_units(collect_unit, todo, config.workers):
+        for unit, counts in run_units(collect_unit, todo, config.workers, ray=config.ray):
+            if isinstance(counts, UnitFailure):
+                failed.append({"file": Path(unit.path).name, "error": counts.error, "attempts": counts.attempts})
+                if not quiet:  # as it happens; the CollectError at the end names them all
+                    progress.console.print(f"error: {unit.path}: {counts.error}", markup=False, highlight=False, soft_wrap=True)
+                continue
             for k, v in counts.items():
                 totals[k] = totals.get(k, 0) + v
             frames_now += counts["frames"]
@@ -300,17 +315,23 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     report = {
         "stage": "collect",
         "out_dir": str(out_dir),
-        "config": dataclasses.asdict(config),
+        "config": recipe_of(config),
         "walks": totals.get("walks", 0),
         "frames": totals.get("frames", 0),
         "damage_events": totals.get("damage", 0),
         "bumps": totals.get("bump", 0),
         "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
         "files": sorted(Path(u.path).name for u in units),
-        "files_written": len(todo),
+        "files_written": len(todo) - len(failed),
+        "failed": sorted(failed, key=lambda f: f["file"]),
         "files_skipped": files_skipped,
         "seconds": round(seconds, 3),
         "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
     }
     write_json_atomic(out_dir / REPORT_NAME, report)
+    if failed:
+        raise CollectError(
+            f"{len(failed)} of {len(units)} files failed after retries (the others are written; run again to redo them): "
+            + "; ".join(f"{out_dir / f['file']}: {f['error']}" for f in report["failed"])
+        )
     return report

@@ -24,9 +24,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from l2m.errors import invalid
+
 from .evaluate import EvalConfig, evaluate
-from .loop import LoopConfig, LoopError, checkpoint, loop
-from .train import TrainConfig
+from .loop import LoopConfig, checkpoint, loop
+from .stage import execution
+from .train_config import TrainConfig
 
 PAPER_BUDGET = 100_000  # frames of the paper's comparison
 ROUNDS = 4  # active rounds after the seed round: 20 % + 4 x 20 %
@@ -38,15 +41,17 @@ class CompareConfig:
 
     scale: float = 0.05  # budget = scale * 100k frames (0.05: 5k frames; see the README for the time it takes)
     maps: str = "train"  # maps the walks sample
-    resolution: str = "96x72"
-    seed: int = 0
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    workers: int = 1
+    resolution: str = "96x72"  # camera image WxH [px], of the walks and of the evaluation
+    seed: int = 0  # base seed of both loops' walks
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))  # every model's training, from scratch
+    eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation of the four models (its resolution is ours)
+    workers: int = execution(1)
 
     def __post_init__(self) -> None:
+        problems = []
         if not 0 < self.scale <= 1 or round(self.scale * PAPER_BUDGET) < 5:
-            raise LoopError(f"invalid compare config: scale must be in (0, 1] and give >= 5 frames, got {self.scale}")
+            problems.append(f"scale must be in (0, 1] and give >= 5 frames, got {self.scale}")
+        invalid("compare config", problems)
 
     @property
     def budget(self) -> int:
@@ -70,5 +75,5 @@ def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool 
         "random-100": str(checkpoint(out / "random", 0)),
         "active-100": str(checkpoint(out / "active", ROUNDS)),
     }
-    report = evaluate(replace(config.eval, resolution=config.resolution), models, out / "eval", workers=config.workers, quiet=quiet)
+    report = evaluate(replace(config.eval, resolution=config.resolution, workers=config.workers), models, out / "eval", quiet=quiet)
     return report | {"loops": loops}

@@ -47,20 +47,23 @@ from l2m.datasets.files import TMP_SUFFIX, write_json_atomic
 from l2m.datasets.manifest import sha256_file
 from l2m.datasets.mcap.reader import open_stream
 from l2m.datasets.shards import label_quality, read_counts, shard_name
+from l2m.errors import L2MError, invalid
 from l2m.sim.maps import parse_map_spec
 
 from .collect import ACTIVE, CollectConfig, CollectUnit, collect_unit, finished_counts, plan_units
-from .executor import run_units
+from .executor import UnitFailure, run_units
 from .label import label
 from .labels.backproject import LabelConfig
 from .nav.active_walk import ActiveWalkConfig
 from .progress import stage_progress
-from .train import TrainConfig, TrainError, train
+from .stage import execution, mismatch_message, recipe_of, selection
+from .train import train
+from .train_config import TrainConfig
 
 LOOP_NAME, ROUND_NAME = "loop.json", "round.json"
 
 
-class LoopError(Exception):
+class LoopError(L2MError):
     """The loop cannot start or go on (a bad setting, another loop's directory, a stage that failed)."""
 
 
@@ -68,7 +71,7 @@ class LoopError(Exception):
 class LoopConfig:
     """The sample/train loop. ``workers`` never changes the output; ``rounds`` may grow on a resume."""
 
-    rounds: int = 4  # active rounds after the seed round (the paper: 4)
+    rounds: int = selection(4)  # active rounds after the seed round (the paper: 4); may grow on a resume
     frames_per_round: int = 20_000  # frames of active walks per round (the paper: 20k)
     seed_frames: int = 0  # frames of random walks of the seed round; 0 = frames_per_round
     maps: str = "train"  # map seeds every round walks on
@@ -76,8 +79,8 @@ class LoopConfig:
     walks_per_file: int = 2  # walks per collect unit: the step in which a round approaches its frame budget
     seed: int = 0  # round K walks with collect seed ``seed + K``
     train: TrainConfig = field(default_factory=TrainConfig)  # every round's training (from scratch)
-    active: ActiveWalkConfig = field(default_factory=ActiveWalkConfig)
-    workers: int = 1  # processes for collect and label
+    active: ActiveWalkConfig = field(default_factory=ActiveWalkConfig)  # the active rounds' walks
+    workers: int = execution(1)
 
     def __post_init__(self) -> None:
         problems = []
@@ -90,14 +93,9 @@ class LoopConfig:
         try:
             if len(parse_map_spec(self.maps)) < 2:
                 problems.append(f"maps {self.maps!r}: training holds out whole maps for validation, so it needs at least 2")
-        except ValueError as exc:
+        except (ValueError, L2MError) as exc:
             problems.append(str(exc))
-        try:
-            self.train.validate()
-        except TrainError as exc:
-            problems.append(str(exc))
-        if problems:
-            raise LoopError("invalid loop config: " + "; ".join(problems))
+        invalid("loop config", problems)
 
     def budget(self, round_index: int) -> int:
         """Frames to collect in round ``round_index`` (0 = the seed round) [frames]."""
@@ -105,11 +103,8 @@ class LoopConfig:
 
     @property
     def recipe(self) -> dict:
-        """What shapes every round's bytes (not ``rounds``, not ``workers``), JSON-normalised."""
-        out = dataclasses.asdict(self)
-        del out["rounds"], out["workers"]
-        out["train"] = {k: v for k, v in out["train"].items() if k not in ("resume", "workers", "threads")}
-        return json.loads(json.dumps(out))
+        """What shapes every round's bytes: not ``rounds`` (a selection), not the execution fields."""
+        return recipe_of(self, per_unit=True)
 
 
 def round_dir(out: Path, k: int) -> Path:
@@ -132,7 +127,7 @@ def _collect_config(config: LoopConfig, out: Path, k: int) -> CollectConfig:
         resolution=config.resolution,
         seed=config.seed + k,
         policy="random" if k == 0 else ACTIVE,
-        model=None if k == 0 else str(checkpoint(out, k - 1)),
+        model="" if k == 0 else str(checkpoint(out, k - 1)),
         active=config.active,
         workers=config.workers,
     )
@@ -153,7 +148,10 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
             block, i = units[i : i + config.workers], i + config.workers
             counts = {u.path: c for u in block if (c := finished_counts(u)) is not None}
             todo = [u for u in block if u.path not in counts]
-            counts.update((u.path, c) for u, c in run_units(collect_unit, todo, config.workers))
+            for unit, result in run_units(collect_unit, todo, config.workers):
+                if isinstance(result, UnitFailure):
+                    raise LoopError(f"{unit.path}: {result.error}")
+                counts[unit.path] = result
             for unit in block:
                 if short():
                     kept.append((unit, counts[unit.path]))
@@ -216,7 +214,7 @@ def run_round(config: LoopConfig, out: Path, k: int, *, quiet: bool = False) -> 
     walks = sum(o["walks"] for o in outcomes)
 
     dataset = rdir / "dataset"
-    labelled = label(LabelConfig(), link_logs(out, k), dataset, config.workers, quiet=quiet)
+    labelled = label(LabelConfig(workers=config.workers), link_logs(out, k), dataset, quiet=quiet)
     if labelled["failed"]:
         raise LoopError(f"{dataset}: label failed on {labelled['failed'][0]['log']}: {labelled['failed'][0]['error']}")
     # This round's label quality, from its own shards' ground-truth counts.
@@ -259,9 +257,9 @@ def loop(config: LoopConfig, out_dir: str | Path, *, quiet: bool = False) -> dic
     out = Path(out_dir)
     report_path = out / LOOP_NAME
     if report_path.is_file():
-        previous = json.loads(report_path.read_text()).get("config")
-        if previous != config.recipe:
-            raise LoopError(f"{report_path}: a loop with another configuration; use a new --out or delete it")
+        message = mismatch_message(report_path, json.loads(report_path.read_text()).get("config"), config.recipe)
+        if message is not None:
+            raise LoopError(message.replace("use --overwrite or another --out", "use another --out"))
     out.mkdir(parents=True, exist_ok=True)
     report = {"stage": "loop", "config": config.recipe, "rounds": []}
     write_json_atomic(report_path, report)  # claims the directory for this configuration

@@ -1,7 +1,8 @@
 """The ``train`` stage: Parquet shards -> navigability checkpoint, resumable bit for bit.
 
-Reads top to bottom: config -> data (split by map) -> model -> optimizer and
-schedule -> loop -> validation -> checkpoint. After every epoch:
+Reads top to bottom (the config is in ``train_config.py``, which needs no torch):
+data (split by map) -> model -> optimizer and schedule -> loop -> validation ->
+checkpoint. After every epoch:
 
 - ``OUT/last.pt``: model, optimizer, scheduler, epoch, RNG states, data order,
   config, architecture, input size, normalisation statistics, epoch history;
@@ -10,6 +11,10 @@ schedule -> loop -> validation -> checkpoint. After every epoch:
   history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
   Its timings (``samples_per_s``, ``seconds``) are kept out of the checkpoints,
   whose bytes then depend on nothing but the inputs.
+
+The checkpoints hold the run's recipe (:func:`run_recipe`: the config without
+its execution fields, and the dataset manifest's sha256); ``resume`` refuses a
+run whose recipe differs, naming the first differing field.
 
 Determinism: the weights come from ``torch.manual_seed(seed)``; the order of
 frames from ``ShardDataset(seed)`` shuffled per epoch; the flips from one
@@ -25,19 +30,17 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from l2m.datasets.files import atomic_path
+from l2m.datasets.manifest import MANIFEST_NAME, sha256_file
 from l2m.datasets.shards import open_dataset, split_maps
 from l2m.datasets.torch_data import ShardDataset
+from l2m.errors import L2MError
 from l2m.models import (
-    ARCHS,
     CHECKPOINT_FORMAT,
-    DEFAULT_ARCH,
-    DTYPES,
     IN_CHANNELS,
     ModelError,
     RGBDNet,
@@ -48,61 +51,20 @@ from l2m.models import (
     masked_bce_terms,
     model_from_checkpoint,
     read_checkpoint,
+    resolve_device,
     resolve_dtype,
 )
 from torch.utils.data import DataLoader
 
 from .progress import stage_progress
+from .stage import RecipeMismatch, is_done, recipe_of
+from .train_config import TrainConfig
 
 LAST, BEST, LOG = "last.pt", "best.pt", "train.json"
-# Options that shape the result: a resumed run must use the same ones.
-RUN_DEFINING = ("arch", "epochs", "batch_size", "lr", "weight_decay", "warmup_fraction", "seed", "workers", "threads", "val_fraction", "hflip")
 
 
-class TrainError(Exception):
+class TrainError(L2MError):
     """A training run that cannot start or continue; the message is one line."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Options of the train stage (the command line mirrors them)."""
-
-    arch: str = DEFAULT_ARCH  # network, one of l2m.models.ARCHS
-    epochs: int = 10  # passes over the training maps
-    batch_size: int = 32  # frames per optimiser step
-    lr: float = 2e-3  # peak AdamW learning rate
-    weight_decay: float = 1e-4  # AdamW decoupled weight decay
-    warmup_fraction: float = 0.05  # share of all steps with a linear LR ramp, then cosine decay
-    seed: int = 0  # weights, data order and flips all derive from it
-    workers: int = 0  # DataLoader processes decoding shards; 0 = in this process (on 2 cores a worker costs the compute threads more than it saves)
-    threads: int = 0  # torch compute threads (0 = torch's default, one per core; 1 is faster on a busy machine)
-    val_fraction: float = 0.2  # share of maps (never frames) held out for validation
-    hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
-    dtype: str = "auto"  # "auto" = bf16 autocast if the CPU has native bf16, else fp32
-    resume: bool = False  # continue OUT/last.pt instead of refusing to overwrite it
-
-    def validate(self) -> None:
-        problems = []
-        if self.arch not in ARCHS:
-            problems.append(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
-        if self.epochs < 1:
-            problems.append(f"epochs must be >= 1, got {self.epochs}")
-        if self.batch_size < 1:
-            problems.append(f"batch_size must be >= 1, got {self.batch_size}")
-        if not self.lr > 0:
-            problems.append(f"lr must be positive, got {self.lr}")
-        if self.workers < 0:
-            problems.append(f"workers must be >= 0, got {self.workers}")
-        if self.threads < 0:
-            problems.append(f"threads must be >= 0, got {self.threads}")
-        if not 0 < self.val_fraction < 1:
-            problems.append(f"val_fraction must be in (0, 1), got {self.val_fraction}")
-        if not 0 <= self.warmup_fraction < 1:
-            problems.append(f"warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
-        if self.dtype not in DTYPES:
-            problems.append(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
-        if problems:
-            raise TrainError("; ".join(problems))
 
 
 def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
@@ -117,9 +79,18 @@ def batched(frames: Iterable[dict[str, torch.Tensor]], batch_size: int) -> Itera
         yield {k: torch.stack([f[k] for f in chunk]) for k in chunk[0]}
 
 
+def to_device(batch: dict[str, torch.Tensor], device: str) -> dict[str, torch.Tensor]:
+    """A batch on ``device``; for CUDA through pinned memory, so the copy runs beside the GPU's work (``non_blocking``)."""
+    if device == "cpu":
+        return batch
+    return {k: v.pin_memory().to(device, non_blocking=True) for k, v in batch.items()}
+
+
 def frame_loader(dataset: ShardDataset, workers: int) -> DataLoader:
-    """Frames one by one from ``workers`` decoding processes (re-created per epoch, so ``set_epoch`` reaches them)."""
-    return DataLoader(dataset, batch_size=None, num_workers=workers, prefetch_factor=64 if workers else None)
+    """Frames one by one from ``workers`` decoding processes, or this one at ``workers=1``
+    (re-created per epoch, so ``set_epoch`` reaches them)."""
+    processes = workers if workers > 1 else 0
+    return DataLoader(dataset, batch_size=None, num_workers=processes, prefetch_factor=64 if processes else None)
 
 
 def input_statistics(dataset: ShardDataset, workers: int) -> tuple[int, torch.Tensor, torch.Tensor]:
@@ -167,18 +138,21 @@ def train_epoch(
     flips: torch.Generator | None,
     dtype: str,
     on_step: Callable[[int, float], None],
+    device: str = "cpu",
 ) -> tuple[int, float | None]:
     """One epoch of optimiser steps; returns (frames seen, weighted mean training loss).
 
-    flips: the generator of the random mirroring (None: no augmentation);
+    flips: the generator of the random mirroring (None: no augmentation; it
+    runs on the CPU, so the flips are the same on every device);
     on_step(frames seen so far, batch loss) is called after every step.
     """
     seen, loss_sum, weight_sum = 0, 0.0, 0.0
     for batch in batches:
         if flips is not None:
             batch = flip_batch(batch, flips)
+        batch = to_device(batch, device)
         x = batch["rgbd"].contiguous(memory_format=torch.channels_last)  # (N, 4, H, W)
-        with autocast(dtype):
+        with autocast(dtype, device):
             logits = model(x)  # (N, 1, H, W)
         batch_loss_sum, batch_weight_sum = masked_bce_terms(logits, batch["label"], batch["weight"])
         loss = batch_loss_sum / batch_weight_sum.clamp_min(torch.finfo(torch.float32).tiny)  # = masked_bce
@@ -193,19 +167,25 @@ def train_epoch(
     return seen, (loss_sum / weight_sum if weight_sum > 0 else None)
 
 
-def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str) -> dict[str, Any]:
+def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str, device: str = "cpu") -> dict[str, Any]:
     """Loss, masked accuracy and IoU on labels, IoU / precision / recall against ground truth."""
     counts = SegmentationCounts()
     model.eval()
-    with torch.inference_mode(), autocast(dtype):
+    with torch.inference_mode(), autocast(dtype, device):
         for batch in batched(frame_loader(dataset, config.workers), config.batch_size):
+            batch = to_device(batch, device)
             logits = model(batch["rgbd"].contiguous(memory_format=torch.channels_last))
             counts.update(logits, batch["label"], batch["weight"], batch["gt"])
     model.train()
     return counts.summary()
 
 
-def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input_size: list[int], maps: dict[str, list[int]]) -> None:
+def run_recipe(config: TrainConfig, dataset_sha256: str) -> dict[str, Any]:
+    """What a run's weights are made from: the dataset (its manifest's sha256, which lists every shard's) and the config."""
+    return {"dataset_sha256": dataset_sha256, **recipe_of(config)}
+
+
+def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input_size: list[int], maps: dict[str, list[int]], dataset_sha256: str) -> None:
     """Refuse, in one line, a checkpoint that this run cannot continue."""
     if ckpt["arch"] != config.arch:
         raise TrainError(f"{path} holds a {ckpt['arch']} model, this run asks for {config.arch}: pass --arch {ckpt['arch']} or choose another --out")
@@ -214,9 +194,7 @@ def check_resumable(ckpt: dict[str, Any], path: Path, config: TrainConfig, input
         raise TrainError(f"{path} was trained at {trained} px, this dataset is {asked} px: choose another --out")
     if ckpt["maps"] != maps:
         raise TrainError(f"{path} was trained on other maps ({ckpt['maps']}): resume it on the same dataset or choose another --out")
-    differ = [f"{k}={ckpt['config'][k]!r} (now {getattr(config, k)!r})" for k in RUN_DEFINING if ckpt["config"].get(k) != getattr(config, k)]
-    if differ:
-        raise TrainError(f"{path} was trained with {', '.join(differ)}: resume with the same options or choose another --out")
+    is_done(path, {"dataset_sha256": ckpt.get("dataset_sha256"), **ckpt["config"]}, run_recipe(config, dataset_sha256), overwrite=False)
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -225,9 +203,13 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
 
 
 def _interned(obj: Any) -> Any:
-    """``obj`` with every string interned. Pickle writes a repeated object as a back-reference,
-    keyed by identity: without this, equal strings loaded from a checkpoint on resume and
-    built fresh by an uninterrupted run would give the same content in different bytes."""
+    """``obj`` with every string interned and every tensor on the CPU. Pickle writes a repeated
+    object as a back-reference, keyed by identity: without this, equal strings loaded from a
+    checkpoint on resume and built fresh by an uninterrupted run would give the same content in
+    different bytes. CPU tensors: a checkpoint trained on CUDA loads anywhere (``.cpu()`` of a
+    CPU tensor is the tensor itself, so CPU checkpoints keep their bytes)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
     if isinstance(obj, str):
         return sys.intern(obj)
     if isinstance(obj, dict):
@@ -262,9 +244,9 @@ def train(config: TrainConfig, dataset_dir: str | Path, out_dir: str | Path, *, 
 
     Returns a small report: architecture, dtype, parameters, maps, frames,
     epochs done, best epoch and validation metrics. Raises ``TrainError`` (or
-    ``DatasetError`` for a bad dataset) with a one-line message.
+    ``DatasetError`` for a bad dataset, ``RecipeMismatch`` for a resume with
+    another recipe) with a one-line message.
     """
-    config.validate()
     threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -280,6 +262,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
 
     # Data: split by map, never by frame.
     info = open_dataset(dataset_dir)
+    dataset_sha256 = sha256_file(dataset_dir / MANIFEST_NAME)
     train_maps, val_maps = (sorted(int(m) for m in part) for part in split_maps(info.map_seeds, config.val_fraction))
     if not train_maps or not val_maps:
         raise TrainError(f"{dataset_dir}: {len(info.map_seeds)} map(s); validation holds out whole maps, so training needs at least 2")
@@ -290,14 +273,22 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
 
     ckpt = None
     if last_path.exists():
-        if not config.resume:
+        if not (config.resume or config.overwrite):
             raise TrainError(f"{last_path} exists: pass --resume to continue that run, or choose another --out")
         try:
             ckpt = read_checkpoint(last_path)
-        except ModelError as exc:
-            raise TrainError(str(exc)) from None
-        check_resumable(ckpt, last_path, config, input_size, maps)
-    dtype = resolve_dtype(config.dtype)
+            check_resumable(ckpt, last_path, config, input_size, maps, dataset_sha256)
+        except (ModelError, TrainError, RecipeMismatch) as exc:
+            if not config.overwrite:
+                if isinstance(exc, ModelError):
+                    raise TrainError(str(exc)) from None
+                raise
+            ckpt = None  # overwrite: a run of another recipe, or an unreadable checkpoint, starts again
+    try:
+        device = resolve_device(config.device)
+    except ModelError as exc:
+        raise TrainError(str(exc)) from None
+    dtype = resolve_dtype(config.dtype, device)
 
     # Model: weights from the seed, or from the checkpoint.
     torch.manual_seed(config.seed)
@@ -309,7 +300,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     else:
         train_frames = int(ckpt["train_frames"])
         model = model_from_checkpoint(ckpt).train()
-    model = model.to(memory_format=torch.channels_last)
+    model = model.to(device, memory_format=torch.channels_last)
 
     # Optimiser and a per-step schedule over the whole run.
     steps_per_epoch = math.ceil(train_frames / config.batch_size)
@@ -336,8 +327,9 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
         "arch": config.arch,
         "input_size": input_size,
         "normalisation": {"mean": model.input_mean.flatten().tolist(), "std": model.input_std.flatten().tolist()},
-        "config": {k: v for k, v in asdict(config).items() if k != "resume"},
+        "config": recipe_of(config),
         "maps": maps,
+        "dataset_sha256": dataset_sha256,
         "train_frames": train_frames,
         "dtype": dtype,
         "torch_version": str(torch.__version__),
@@ -355,9 +347,9 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
                 progress.update(task, advance=1, rate=f"loss {loss:.4f}  {rate:.0f} samples/s")
 
             batches = batched(frame_loader(train_set, config.workers), config.batch_size)
-            seen, train_loss = train_epoch(model, optimizer, scheduler, batches, flips if config.hflip else None, dtype, on_step)
+            seen, train_loss = train_epoch(model, optimizer, scheduler, batches, flips if config.hflip else None, dtype, on_step, device)
             train_seconds = time.perf_counter() - epoch_start
-            val = validate_model(model, val_set, config, dtype)
+            val = validate_model(model, val_set, config, dtype, device)
             val_loss = math.inf if val["loss"] is None else val["loss"]
             improved = val_loss < best_loss or not history  # the first epoch always gives a best.pt
             best_loss = min(best_loss, val_loss)
@@ -393,6 +385,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     best = min(history, key=lambda r: math.inf if r["val_loss"] is None else r["val_loss"]) if history else None
     return {
         "arch": config.arch,
+        "device": device,
         "dtype": dtype,
         "parameters": count_parameters(model),
         "input_size": input_size,
@@ -408,19 +401,24 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool) -> di
     }
 
 
-def evaluate_checkpoint(model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 0) -> dict[str, Any]:
+def evaluate_checkpoint(
+    model_path: str | Path, dataset_dir: str | Path, *, maps: list[int] | None = None, batch_size: int = 64, workers: int = 1, device: str = "auto"
+) -> dict[str, Any]:
     """Segmentation metrics of a checkpoint on a dataset's frames (e.g. one collected on test maps).
 
-    maps: which map seeds to use (default: every map of the dataset).
+    maps: which map seeds to use (default: every map of the dataset); device: auto, cpu or cuda.
     """
     try:
-        model = model_from_checkpoint(read_checkpoint(model_path)).to(memory_format=torch.channels_last)
+        resolved = resolve_device(device)
+        model = model_from_checkpoint(read_checkpoint(model_path)).to(resolved, memory_format=torch.channels_last)
     except ModelError as exc:
         raise TrainError(str(exc)) from None
     info = open_dataset(dataset_dir)
     chosen = sorted(info.map_seeds) if maps is None else sorted(maps)
     config = TrainConfig(arch=model.arch, batch_size=batch_size, workers=workers)
-    metrics = validate_model(model, ShardDataset(dataset_dir, maps=chosen, shuffle=False, seed=0), config, resolve_dtype("auto"))
+    dataset = ShardDataset(dataset_dir, maps=chosen, shuffle=False, seed=0)
+    metrics = validate_model(model, dataset, config, resolve_dtype("auto", resolved), resolved)
+
     return {"checkpoint": str(model_path), "dataset": str(dataset_dir), "maps": chosen, **metrics}
 
 

@@ -15,6 +15,7 @@ from l2m.models.unet import build_model
 from l2m.pipeline.collect import CollectConfig, CollectError, collect
 from l2m.pipeline.nav.active_walk import ActiveEntropyWalk, ActiveWalkConfig, binary_entropy, entropy_cost
 from l2m.pipeline.nav.walk_policy import WalkConfig
+from l2m.pipeline.stage import RecipeMismatch
 from l2m.sim.camera import camera_to_world
 from l2m.sim.types import Feedback
 from mcap.reader import make_reader
@@ -102,7 +103,7 @@ def test_active_collect_logs_label_like_random_ones_plus_the_costmap_and_plan(tm
     # Same model: skipped; another model: refused, naming the file.
     again = collect(active_config(seed_checkpoints[0]), tmp_path, quiet=True)
     assert again["files_skipped"] == 1
-    with pytest.raises(CollectError, match="another configuration"):
+    with pytest.raises(RecipeMismatch, match=r"m0000-w0000-0002.mcap: recorded with model_sha256 "):
         collect(active_config(seed_checkpoints[1]), tmp_path, quiet=True)
 
 

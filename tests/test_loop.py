@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 from l2m.datasets.mcap.reader import read_metadata
 from l2m.datasets.walk_log import COUNTS_NAME
+from l2m.errors import ConfigError
 from l2m.pipeline.loop import LoopConfig, LoopError, loop
-from l2m.pipeline.train import TrainConfig
+from l2m.pipeline.train_config import TrainConfig
 
 REPO = Path(__file__).resolve().parents[1]
 ARGS = ["--rounds", "2", "--frames-per-round", "30", "--seed-frames", "30", "--maps", "0-2", "--resolution", "64x48",
@@ -72,10 +73,10 @@ def test_a_tiny_loop_runs_and_resumes_after_a_kill_to_the_same_bytes(tmp_path):
 
 
 def test_a_loop_directory_is_refused_to_another_configuration_and_bad_settings_in_one_line(tmp_path):
-    with pytest.raises(LoopError, match="frames_per_round must be >= 1.*at least 2"):
+    with pytest.raises(ConfigError, match="frames_per_round must be >= 1.*at least 2"):
         LoopConfig(frames_per_round=0, maps="3")
     (tmp_path / "loop.json").write_text(json.dumps({"config": {"other": 1}, "rounds": []}))
-    with pytest.raises(LoopError, match="another configuration"):
+    with pytest.raises(LoopError, match="loop.json: recorded with .*use another --out"):
         loop(TINY, tmp_path, quiet=True)
 
 
@@ -87,5 +88,5 @@ def test_the_comparison_builds_the_papers_four_budgets():
     assert [active.budget(k) for k in range(active.rounds + 1)] == [200] * 5  # random 20 %, then 4 x 20 % active
     assert random.rounds == 0 and random.budget(0) == 1000  # random 100 %
     assert random.seed == active.seed and random.maps == active.maps and random.train == active.train
-    with pytest.raises(LoopError, match="scale"):
+    with pytest.raises(ConfigError, match="scale"):
         CompareConfig(scale=0.0)
