@@ -18,7 +18,7 @@ from l2m.pipeline.train_config import TrainConfig
 
 REPO = Path(__file__).resolve().parents[1]
 ARGS = ["--rounds", "2", "--frames-per-round", "30", "--seed-frames", "30", "--maps", "0-2", "--resolution", "64x48",
-        "--walks-per-file", "1", "--epochs", "1", "--batch-size", "8", "--threads", "1", "--quiet"]
+        "--walks-per-file", "1", "--train-epochs", "1", "--train-batch-size", "8", "--train-threads", "1", "--quiet"]
 TINY = LoopConfig(rounds=2, frames_per_round=30, seed_frames=30, maps="0-2", resolution="64x48", walks_per_file=1,
                   train=TrainConfig(epochs=1, batch_size=8, threads=1))
 
