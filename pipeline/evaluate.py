@@ -6,11 +6,12 @@ Three tasks, each split into work units (one episode, or one map's frames) run
 through :func:`~l2m.pipeline.executor.run_units`:
 
 - **exploration**: each agent of ``exploration_agents``, ``runs`` episodes per
-  test map from the map's start, until ``exploration_steps`` or
+  test map from the map's start (each run with its own noise and monster seed), until ``exploration_steps`` or
   ``exploration_max_damage``. The metric is the floor area the centre scanline
   has observed [m²], measured by the scorer on a map built at the *true* pose (so
   odometry drift cannot inflate it), sampled every ``coverage_every`` steps.
-- **navigation**: each agent of ``navigation_agents``, one trial per map to
+- **navigation**: each agent of ``navigation_agents``, ``runs`` trials per map
+  (the same start and goal, each with its own noise and monster seed) to
   ``world.nav_goal``, given to the agent relative to its start; success when the
   true pose comes within ``success_radius`` within ``navigation_steps``. Trials
   run on past any damage, so success can be read against every damage budget;
@@ -61,7 +62,7 @@ from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
-from l2m.sim.world import GRID_RES, Floor
+from l2m.sim.world import GRID_RES, LAVA_DAMAGE, Floor
 
 from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.agents import AGENT_NAMES, AgentConfig, MappingAgent, make_agent
@@ -97,12 +98,12 @@ class EvalConfig:
 
     maps: str = selection("test")  # map spec: test, train, A-B or A,B,C
     tasks: tuple[str, ...] = selection(TASKS)  # exploration, navigation, segmentation
-    runs: int = selection(5)  # exploration episodes per map
-    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance"))  # agents run in exploration
+    runs: int = selection(5)  # episodes per map, both tasks (each run its own noise and monster seed; the same start and goal)
+    exploration_agents: tuple[str, ...] = selection(("random", "frontier", "frontier+affordance", "frontier-depth"))  # agents run in exploration
     exploration_steps: int = 2000  # an exploration episode ends after this many steps ...
     exploration_max_damage: float = 100.0  # ... or once this much damage is taken (death)
     coverage_every: int = 10  # steps between samples of the explored-area curve
-    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance"))  # agents run in navigation
+    navigation_agents: tuple[str, ...] = selection(("nav", "nav-replan1", "nav+affordance", "nav-depth"))  # agents run in navigation
     navigation_steps: int = 1000  # a trial fails if the goal is not reached within this many steps
     success_radius: float = 0.5  # reached: the true pose within this of the goal [m]
     navigation_max_damage: float = 100.0  # damage budget of the headline success rate and SPL
@@ -112,7 +113,8 @@ class EvalConfig:
     monsters: bool = True  # dynamic hazards on
     replays: bool = True  # write one MCAP replay per episode
     replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
-    costmap_every: int = 10  # steps between /nav/costmap messages in the replay
+    costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
+    costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
     agent: AgentConfig = field(default_factory=AgentConfig)
     workers: int = execution(1)
@@ -142,7 +144,7 @@ class EvalConfig:
             not n.startswith("nav") for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*, navigation agents nav*")
-        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "workers"):
+        for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window", "workers"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.threads < 0:
@@ -337,8 +339,10 @@ class EpisodeScore:
         self.config, self.task, self.world, self.camera = config, task, world, camera
         self.map = GlobalMap(config.agent.map, info.true_pose[:2])
         self.damage, self.travelled, self.bumps = 0.0, 0.0, 0
+        self.damage_by_source = {"lava": 0.0, "monster": 0.0}  # the scorer's attribution, from ground truth
         self.reached_at: int | None = None
         self.damage_at_goal: float | None = None
+        self.true_pose = info.true_pose
         self.curve: list[float] = []
 
     def observe(self, obs, info, sample: bool) -> None:
@@ -352,14 +356,34 @@ class EpisodeScore:
         self.travelled += math.hypot(info.true_pose[0] - prev_pose[0], info.true_pose[1] - prev_pose[1])
         self.damage += feedback.damage
         self.bumps += int(feedback.bump)
+        if feedback.damage > 0:
+            lava = LAVA_DAMAGE if "lava" in info.damage_source else 0.0
+            self.damage_by_source["lava"] += lava
+            self.damage_by_source["monster"] += feedback.damage - lava
+        self.true_pose = info.true_pose
         gx, gy = self.world.nav_goal
         if self.task == "navigation" and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= self.config.success_radius:
             self.reached_at, self.damage_at_goal = step, self.damage
             return True
         return self.task == "exploration" and self.damage >= self.config.exploration_max_damage
 
-    def result(self, *, agent: str, map_seed: int, run: int, seed: int, steps: int, agent_map_area: float) -> dict[str, Any]:
-        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated)."""
+    def result(
+        self,
+        *,
+        agent: str,
+        map_seed: int,
+        run: int,
+        seed: int,
+        steps: int,
+        agent_map_area: float,
+        estimate: tuple[float, float, float] | None = None,
+        goal_estimate: tuple[float, float] | None = None,
+    ) -> dict[str, Any]:
+        """The episode's result JSON (see :mod:`l2m.pipeline.views.report` for how it is aggregated).
+
+        ``estimate`` and ``goal_estimate``: where the agent believed it and its goal were at the end (world
+        frame [m]), for the failure accounting (drift); omitted for agents without a pose estimate.
+        """
         result = {
             "task": self.task,
             "agent": agent,
@@ -373,8 +397,17 @@ class EpisodeScore:
             "explored_area": round(self.map.explored_area(), 3),
             "agent_map_area": round(agent_map_area, 3),
             "travelled": round(self.travelled, 3),
+            "damage_by_source": {k: round(v, 3) for k, v in self.damage_by_source.items()},
         }
+        x, y = self.true_pose[:2]
+        if estimate is not None:
+            result["pose_error"] = round(math.hypot(estimate[0] - x, estimate[1] - y), 3)
         if self.task == "navigation":
+            gx, gy = self.world.nav_goal
+            result["final_distance"] = round(math.hypot(gx - x, gy - y), 3)
+            if estimate is not None and goal_estimate is not None:
+                gap = math.hypot(goal_estimate[0] - estimate[0], goal_estimate[1] - estimate[1])
+                result["believed_arrived"] = gap <= self.config.agent.goal_tolerance
             result |= {
                 "reached": self.reached_at is not None,
                 "reached_at": self.reached_at,
@@ -429,12 +462,17 @@ def _episode(unit: Unit, live=None) -> dict[str, Any]:
         score.observe(obs, info, sample=False)
         if recorder is not None:
             recorder.finish(last, obs, feedback, info, agent, "reached" if score.reached_at is not None else "timeout")
-    return score.result(agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area())
+    return score.result(
+        agent=unit.agent, map_seed=unit.map_seed, run=unit.run, seed=seed, steps=last, agent_map_area=agent.map.explored_area(),
+        estimate=agent.pose, goal_estimate=agent.goal if navigation else None,
+    )  # fmt: skip
 
 
 class EpisodeRecorder:
     """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map at most every ``costmap_every`` steps, the events in between.
+    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at the first frame,
+    at a re-plan at most every ``costmap_every`` steps (agents that never plan: every ``costmap_every``)
+    and at the end, the events in between.
 
     A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
     (the action); teleop shows the begun frame while the person decides.
@@ -446,6 +484,7 @@ class EpisodeRecorder:
         self.writer.begin_walk(run, goal)
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
+        self._last_plan: object = object()  # no plan seen yet: the first frame carries the whole map
         self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
@@ -461,19 +500,24 @@ class EpisodeRecorder:
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
         """The last frame (cost map included), with the walk's end event ``kind``."""
-        self._last_costmap = -(10**9)
+        self._last_costmap, self._last_plan = -(10**9), object()
         self.begin(step, obs, feedback, info, agent)
         self.end(None, kind)
 
     def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
-        costmap = None
-        if step - self._last_costmap >= self.config.costmap_every:
-            self._last_costmap = step
-            grid = agent.map.grid
-            max_cost = 1.0 + self.config.agent.map.hazard_cost
-            costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        grid = agent.map.grid
+        max_cost = 1.0 + self.config.agent.map.hazard_cost
+        costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
+        # The whole map at a re-plan (an agent that never plans: on the interval alone), at most every costmap_every.
+        replanned = agent.path is None or agent.path is not self._last_plan
+        full = replanned and step - self._last_costmap >= self.config.costmap_every
+        if full:
+            self._last_costmap, self._last_plan = step, agent.path
+        window = grid.window(agent.pose[:2], self.config.costmap_window / 2.0)
         affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
-        self.writer.write_nav(path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance)
+        self.writer.write_nav(
+            path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full
+        )
         self.writer.begin_frame(step, obs, feedback, info)
         self._step = step
 
@@ -544,7 +588,12 @@ def plan_units(
     if "segmentation" in config.tasks:
         units += [Unit("segmentation", s, agent=name, **model_of(f"[{name}]" if name else ""), **base) for name in models for s in seeds]
     if "navigation" in config.tasks:
-        units += [Unit("navigation", s, agent=a, **model_of(a), **base) for a in config.navigation_agents for s in seeds]
+        units += [
+            Unit("navigation", s, agent=a, run=r, **model_of(a), **base)
+            for a in config.navigation_agents
+            for s in seeds
+            for r in range(config.runs)
+        ]
     if "exploration" in config.tasks:
         units += [
             Unit("exploration", s, agent=a, run=r, **model_of(a), **base)

@@ -116,7 +116,8 @@ class HumanAgent(MappingAgent):
             self.goal = (x0 + fwd * np.cos(th) - left * np.sin(th), y0 + fwd * np.sin(th) + left * np.cos(th))
 
     def see(self, obs: Observation) -> None:
-        """Put this frame into the map (before the person decides, so the live map shows it)."""
+        """Put this frame into the map at the pose estimate (before the person decides, so the live map shows it)."""
+        self._localise(obs)
         self._observe(obs)
 
     def _decide(self, obs, feedback) -> int:
