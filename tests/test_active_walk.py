@@ -118,3 +118,13 @@ def test_active_policy_needs_a_readable_model_and_random_takes_none(tmp_path, se
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CollectError, match="not a readable checkpoint"):
         collect(active_config(bad), tmp_path / "out", quiet=True)
+
+
+def test_of_the_candidate_goals_the_walk_takes_the_one_whose_path_is_least_certain():
+    room = SyntheticRoom(size=(8.0, 6.0), start=(1.0, 3.0, 0.0))
+    walk = ActiveEntropyWalk(room.camera, WalkConfig(), ActiveWalkConfig(goal_candidates=2), np.random.default_rng(0), uncertain_above(room, 3.0))
+    for draws in ([(4.5, 1.8), (4.5, 4.2)], [(4.5, 4.2), (4.5, 1.8)]):  # mirrored goals, equally far; either order
+        goals = iter([(x, y, float(np.arctan2(y - 3.0, x - 1.0))) for x, y in draws])
+        walk._goals.reset = lambda obs: next(goals)  # stands in for the random draw
+        goal = walk.reset(room.reset())
+        assert goal[:2] == (4.5, 4.2) and walk.goal == (4.5, 4.2)  # the goal on the floor the model is unsure of
