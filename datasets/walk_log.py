@@ -102,6 +102,7 @@ class WalkLogWriter:
     map_seed, config: recorded in the ``l2m`` metadata with the code version
     world: the map, for the static ``/gt/scene`` logged with the first walk (None: no scene)
     flush_every: close a chunk after this many frames (a killed writer loses at most these)
+    extra_topics: optional topics registered after the contract's (e.g. ``topics.PLAN_TOPICS``)
     mirror: also hand every schema, channel and message to this (the live view), see :mod:`l2m.datasets.mcap.tee`
     """
 
@@ -114,6 +115,7 @@ class WalkLogWriter:
         config: dict,
         world: WorldMap | None = None,
         flush_every: int = 8,
+        extra_topics: Sequence[T.TopicSpec] = (),
         mirror: Mirror | None = None,
     ) -> None:
         if flush_every < 1:
@@ -134,7 +136,7 @@ class WalkLogWriter:
             METADATA_NAME,
             {"map_seed": str(map_seed), "config": json.dumps(config, sort_keys=True), "code_version": l2m.__version__},
         )
-        self._channels = codec.register_topics(self._writer)
+        self._channels = codec.register_topics(self._writer, T.TOPICS + tuple(extra_topics))
         self._tick = 0
         self._unflushed = 0
         self._walk_id: str | None = None

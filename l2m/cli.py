@@ -17,9 +17,11 @@ import typer
 from l2m.errors import ConfigError, L2MError
 from l2m.options import with_config
 from l2m.pipeline.collect import CollectConfig
+from l2m.pipeline.compare_sampling import CompareConfig
 from l2m.pipeline.demo import DemoConfig
 from l2m.pipeline.evaluate import EvalConfig
 from l2m.pipeline.labels.backproject import LabelConfig
+from l2m.pipeline.loop import LoopConfig
 from l2m.pipeline.play import PlayConfig
 from l2m.pipeline.rl.config import RLTrainConfig
 from l2m.pipeline.train_config import TrainConfig
@@ -119,9 +121,44 @@ def train(
 
 
 @app.command()
+@with_config(LoopConfig)
+def loop(
+    out: Path = typer.Option(..., "--out", help="loop directory: round-K/{logs,dataset,model}/ and loop.json"),
+    quiet: bool = QUIET,
+    *,
+    config: LoopConfig,
+) -> None:
+    """Active sampling loop: a seed model from random walks, then rounds of active walks, each retrained on all data (resumable)."""
+    from l2m.pipeline.loop import loop as run_loop
+    from l2m.pipeline.loop import round_table
+
+    report = run_loop(config, out, quiet=quiet)
+    typer.echo(round_table(report))
+    typer.echo(f"wrote {out / 'loop.json'}; the last model is {out / report['rounds'][-1]['checkpoint']}")
+
+
+@app.command("compare-sampling")
+@with_config(CompareConfig)
+def compare_sampling(
+    out: Path = typer.Option(..., "--out", help="directory: active/ and random/ loops, eval/ with the one report"),
+    quiet: bool = QUIET,
+    *,
+    config: CompareConfig,
+) -> None:
+    """The paper's comparison: random at 20 % and 100 % of a budget, active at 40 % and 100 %, in one report."""
+    from l2m.pipeline.compare_sampling import compare_sampling as run_compare
+
+    run_compare(config, out, quiet=quiet)
+    typer.echo(f"wrote {out / 'eval' / 'report.md'} ({config.budget} frames budget)")
+
+
+MODEL_HELP = "; or NAME=CKPT, repeated: several models side by side, the first is the headline's"
+
+
+@app.command()
 @with_config(EvalConfig)
 def evaluate(
-    model: Path = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation"),
+    model: list[str] = typer.Option(None, "--model", help="checkpoint written by train (best.pt); needed by the affordance agents and segmentation" + MODEL_HELP),
     out: Path = typer.Option(..., "--out", help="directory: report.json, report.md, PNG plots, episodes/ and replays/"),
     live: str = typer.Option(None, "--live", metavar="[HOST:]PORT", help=LIVE_HELP + "; one episode at a time (--workers 1)"),
     human: Path = typer.Option(None, "--human", help="a `play --out` directory: its results join the report as human rows"),
@@ -132,8 +169,9 @@ def evaluate(
 ) -> None:
     """Evaluate the planner stack with and without affordance maps on held-out maps (resumable: finished episodes are skipped)."""
     from l2m.pipeline.evaluate import evaluate as run_evaluate
+    from l2m.pipeline.evaluate import parse_models
 
-    report = run_evaluate(config, model, out, quiet=quiet, live=live, human=human, rl_models=tuple(rl_model))
+    report = run_evaluate(config, parse_models(model or []), out, quiet=quiet, live=live, human=human, rl_models=tuple(rl_model))
     typer.echo(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     seg = report["segmentation"].get("all")
     for key in ("exploration_dense_ratio", "exploration_sparse_ratio", "navigation_success_ratio"):
@@ -207,20 +245,21 @@ def view(
     out: Path = typer.Option(..., "--out", help="directory for the PNGs"),
     map_spec: str = typer.Option(None, "--map", "--maps", help="map seed(s) to picture: SEED, train, test, A-B or A,B,C"),
     dataset: Path = typer.Option(None, "--dataset", help="a labelled dataset: picture labelled frames (or, with --model, predictions)"),
-    model: Path = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset"),
+    model: list[str] = typer.Option(None, "--model", help="a checkpoint: picture its predictions on held-out frames of --dataset" + MODEL_HELP + " (the paper's Fig. 8)"),
     frames: int = typer.Option(8, help="frames to picture from a dataset"),
 ) -> None:
     """Write pictures of maps, labelled frames or a model's predictions.
 
     --map: a top-down map and a first-person walk (RGB | depth | ground truth).
     --dataset: labelled frames, navigable green, non-navigable red (the paper's Fig. 3).
-    --model with --dataset: predictions beside the labels and the ground truth.
+    --model with --dataset: predictions beside the labels and the ground truth;
+    several --model NAME=CKPT: every model's prediction side by side on the same frames (the paper's Fig. 8).
     """
     from l2m.sim.maps import parse_map_spec
 
     if map_spec is None and dataset is None:
         raise ConfigError("say what to view: --map SEED, --dataset DIR, or --model CKPT --dataset DIR")
-    if model is not None and dataset is None:
+    if model and dataset is None:
         raise ConfigError("--model needs --dataset: the frames to predict on")
     if frames < 1:
         raise ConfigError(f"--frames must be >= 1, got {frames}")
@@ -231,10 +270,16 @@ def view(
 
         for seed in seeds:
             written += view_map(seed, out)
-    if model is not None:
+    if model:
+        from l2m.pipeline.evaluate import parse_models
+        from l2m.pipeline.views.compare_models import render_model_comparison
         from l2m.pipeline.views.predictions import render_predictions
 
-        written += render_predictions(model, dataset, out, n=frames)
+        models = parse_models(model)
+        if isinstance(models, dict):
+            written += render_model_comparison(models, dataset, out, n=frames)
+        else:
+            written += render_predictions(models, dataset, out, n=frames)
     elif dataset is not None:
         from l2m.pipeline.views.label_frames import render_label_frames
 

@@ -21,6 +21,11 @@ through :func:`~l2m.pipeline.executor.run_units`:
 - **segmentation**: IoU, precision and recall of the model's non-navigable class
   (P > 0.5) against the renderer's ground truth, on frames from random poses.
 
+Several models in one report: pass ``{name: checkpoint}`` as the model; every
+affordance agent then runs once per model, named ``agent[name]`` (e.g.
+``frontier+affordance[active-40]``), and segmentation runs once per model. The
+headline ratios are those of the first model.
+
 Maps are split hazard-dense / hazard-sparse by ``l2m.sim.mapgen.hazard_split``.
 Each unit writes its result JSON (and, for episodes, an MCAP replay with the
 /nav/ topics) atomically; the JSON is the completion mark and holds the unit's
@@ -39,7 +44,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +78,18 @@ RESULT_VERSION = 1  # of the episode protocol and the result JSON: bump it when 
 
 class EvaluateError(L2MError):
     """A bad evaluation setting or input (one line, naming the problem)."""
+
+
+def base_agent(name: str) -> str:
+    """The agent of a per-model name: ``frontier+affordance[active-40]`` -> ``frontier+affordance``."""
+    return name.split("[", 1)[0]
+
+
+def model_agents(agents: tuple[str, ...], models: tuple[str, ...]) -> tuple[str, ...]:
+    """Each affordance agent once per named model (``agent[name]``), the others once, in order."""
+    return tuple(
+        named for a in agents for named in ((f"{a}[{m}]" for m in models) if a.endswith("+affordance") and models else (a,))
+    )
 
 
 @dataclass(frozen=True)
@@ -121,10 +138,10 @@ class EvalConfig:
         if bad_tasks or not self.tasks:
             problems.append(f"tasks must be among {', '.join(TASKS)}, got {', '.join(self.tasks) or 'none'}")
         for name in self.exploration_agents + self.navigation_agents:
-            if name not in AGENT_NAMES + RL_AGENT_NAMES:
+            if base_agent(name) not in AGENT_NAMES + RL_AGENT_NAMES:
                 problems.append(f"unknown agent {name!r} (expected one of {', '.join(AGENT_NAMES + RL_AGENT_NAMES)})")
-        if any(agent_task(n) != "exploration" for n in self.exploration_agents) or any(
-            agent_task(n) != "navigation" for n in self.navigation_agents
+        if any(agent_task(base_agent(n)) != "exploration" for n in self.exploration_agents) or any(
+            agent_task(base_agent(n)) != "navigation" for n in self.navigation_agents
         ):
             problems.append("exploration agents are random/frontier*/ppo, navigation agents nav*/ppo-nav")
         for name in ("runs", "exploration_steps", "navigation_steps", "segmentation_frames", "coverage_every", "replay_every", "costmap_every", "costmap_window", "workers"):
@@ -147,7 +164,7 @@ class EvalConfig:
         agents = (self.exploration_agents if "exploration" in self.tasks else ()) + (
             self.navigation_agents if "navigation" in self.tasks else ()
         )
-        return "segmentation" in self.tasks or any(a.endswith("+affordance") for a in agents)
+        return "segmentation" in self.tasks or any(base_agent(a).endswith("+affordance") for a in agents)
 
     def to_json(self) -> dict[str, Any]:
         """The recipe of the whole evaluation (JSON-able; without the execution fields)."""
@@ -175,7 +192,7 @@ class Unit:
 
     @property
     def uses_model(self) -> bool:
-        return self.task == "segmentation" or self.agent.endswith("+affordance")
+        return self.task == "segmentation" or base_agent(self.agent).endswith("+affordance")
 
     @property
     def recipe(self) -> dict[str, Any]:
@@ -234,6 +251,23 @@ def model_affordance(path: str, threads: int = 1, device: str = "auto"):
 
     model = _model(path, threads, device)
     return lambda rgbd: predict(model, rgbd)
+
+
+def parse_models(values: list[str]) -> str | dict[str, str] | None:
+    """``--model`` values: none, one checkpoint, or ``NAME=CKPT`` each (ordered) -> evaluate's ``model_path``."""
+    if not values:
+        return None
+    if len(values) == 1 and "=" not in values[0]:
+        return values[0]
+    models: dict[str, str] = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or not name or not path:
+            raise EvaluateError(f"--model {value!r}: with several models each is NAME=CKPT")
+        if name in models:
+            raise EvaluateError(f"--model {name!r} given twice")
+        models[name] = path
+    return models
 
 
 def relative_goal(start: tuple[float, float, float], goal: tuple[float, float]) -> tuple[float, float]:
@@ -402,8 +436,8 @@ def _episode(unit: Unit, live=None) -> dict[str, Any]:
     env = Env(world, config.env)
     seed = episode_seed(config, unit.map_seed, unit.run)
     navigation = unit.task == "navigation"
-    affordance = model_affordance(unit.model_path, config.threads, config.device) if unit.agent.endswith("+affordance") else None
-    agent = make_agent(unit.agent, affordance=affordance, seed=seed, config=config.agent, policy=unit.rl_model)
+    affordance = model_affordance(unit.model_path, config.threads, config.device) if base_agent(unit.agent).endswith("+affordance") else None
+    agent = make_agent(base_agent(unit.agent), affordance=affordance, seed=seed, config=config.agent, policy=unit.rl_model)
     obs, info = env.reset(seed=seed)
     agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal) if navigation else None)
     score = EpisodeScore(config, unit.task, world, env.camera, info)
@@ -521,6 +555,7 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     tn = int((~pred & ~truth).sum())
     return {
         "task": "segmentation",
+        "model": unit.agent,  # the model's name; "" for a single unnamed model
         "map_seed": unit.map_seed,
         "split": hazard_split(world),
         "frames": config.segmentation_frames,
@@ -537,15 +572,19 @@ def _torch_threads() -> int | None:
     return None if torch is None else torch.get_num_threads()
 
 
-def learned_samples(config: EvalConfig, checkpoint: dict | None, rl_paths: dict[str, str]) -> dict[str, dict]:
-    """What each agent's learned part consumed: the affordance model's training frames, PPO's env steps."""
+def learned_samples(config: EvalConfig, checkpoints: dict[str, dict], rl_paths: dict[str, str]) -> dict[str, dict]:
+    """What each agent's learned part consumed: the affordance model's training frames, PPO's env steps.
+
+    ``checkpoints``: model name ("" for a single unnamed model) -> its checkpoint dict.
+    """
     out: dict[str, dict] = {}
     agents = (config.exploration_agents if "exploration" in config.tasks else ()) + (
         config.navigation_agents if "navigation" in config.tasks else ()
     )
     for agent in agents:
-        if agent.endswith("+affordance") and checkpoint is not None:
-            frames = checkpoint.get("train_frames")  # None for a checkpoint made outside train
+        name = agent[agent.index("[") + 1 : -1] if "[" in agent else ""
+        if base_agent(agent).endswith("+affordance") and name in checkpoints:
+            frames = checkpoints[name].get("train_frames")  # None for a checkpoint made outside train
             out[agent] = {"learned": "affordance model", "samples": frames, "unit": "labelled frames"}
         elif agent in rl_paths:
             from .rl.agent import model_samples
@@ -555,26 +594,39 @@ def learned_samples(config: EvalConfig, checkpoint: dict | None, rl_paths: dict[
 
 
 def plan_units(
-    config: EvalConfig, model_path: str | None, out_dir: str | Path, model_sha256: str | None = None, rl_models: dict[str, str] | None = None
+    config: EvalConfig,
+    model_path: str | dict[str, str] | None,
+    out_dir: str | Path,
+    model_sha256: str | dict[str, str] | None = None,
+    rl_models: dict[str, str] | None = None,
 ) -> list[Unit]:
-    """Every unit of the evaluation, in a fixed order. ``rl_models``: RL agent name -> its model path."""
+    """Every unit of the evaluation, in a fixed order. ``model_path`` (and ``model_sha256``): one checkpoint,
+    or ``{name: checkpoint}`` with ``config``'s agents already named per model (:func:`model_agents`).
+    ``rl_models``: RL agent name -> its train-rl model path."""
     seeds = parse_map_spec(config.maps)
+    models = model_path if isinstance(model_path, dict) else {"": model_path}
+    shas = model_sha256 if isinstance(model_sha256, dict) else {"": model_sha256}
     units = []
-    base = dict(out_dir=str(out_dir), model_path=model_path, config=config, model_sha256=model_sha256)
+    base = dict(out_dir=str(out_dir), config=config)
+
+    def model_of(agent: str) -> dict[str, str | None]:  # agent[name] -> the checkpoint called name
+        name = agent[agent.index("[") + 1 : -1] if "[" in agent else ""
+        return {"model_path": models.get(name), "model_sha256": shas.get(name)}
+
     rl_sha = {agent: sha256_file(path) for agent, path in (rl_models or {}).items()}
     rl = {agent: {"rl_model": path, "rl_model_sha256": rl_sha[agent]} for agent, path in (rl_models or {}).items()}
     if "segmentation" in config.tasks:
-        units += [Unit("segmentation", s, **base) for s in seeds]
+        units += [Unit("segmentation", s, agent=name, **model_of(f"[{name}]" if name else ""), **base) for name in models for s in seeds]
     if "navigation" in config.tasks:
         units += [
-            Unit("navigation", s, agent=a, run=r, **rl.get(a, {}), **base)
+            Unit("navigation", s, agent=a, run=r, **model_of(a), **rl.get(a, {}), **base)
             for a in config.navigation_agents
             for s in seeds
             for r in range(config.runs)
         ]
     if "exploration" in config.tasks:
         units += [
-            Unit("exploration", s, agent=a, run=r, **rl.get(a, {}), **base)
+            Unit("exploration", s, agent=a, run=r, **model_of(a), **rl.get(a, {}), **base)
             for a in config.exploration_agents
             for s in seeds
             for r in range(config.runs)
@@ -584,7 +636,7 @@ def plan_units(
 
 def evaluate(
     config: EvalConfig,
-    model_path: str | Path | None,
+    model_path: str | Path | dict[str, str | Path] | None,
     out_dir: str | Path,
     *,
     quiet: bool = False,
@@ -594,6 +646,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
 
+    ``model_path``: one checkpoint, or ``{name: checkpoint}`` (ordered; the first gives the headline ratios).
     live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
     human: a ``cli.py play --out`` directory whose results join the report as ``human`` rows
     rl_models: train-rl models, at most one per task; each adds its agent (``ppo``, ``ppo-nav``)
@@ -620,14 +673,24 @@ def evaluate(
         from .play import human_results
 
         extra = human_results(config, human)
-    model_sha256, checkpoint = None, None
+    named = isinstance(model_path, dict)
+    paths = [str(p) for p in model_path.values()] if named else [] if model_path is None else [str(model_path)]
+    if named:
+        if not model_path or any(not n or not all(c.isalnum() or c in "-_.%" for c in n) for n in model_path):
+            raise EvaluateError(f"model names must be non-empty letters, digits, '-', '_', '.', '%', got {list(model_path)}")
+        names = tuple(model_path)
+        config = replace(config, exploration_agents=model_agents(config.exploration_agents, names),
+                         navigation_agents=model_agents(config.navigation_agents, names))
+    shas: list[str] = []
+    checkpoints: dict[str, dict] = {}
     if config.needs_model():
-        if model_path is None:
+        if not paths:
             raise EvaluateError("these tasks need a model checkpoint (--model)")
         from l2m.models.inference import read_checkpoint
 
-        checkpoint = read_checkpoint(model_path)  # fail now, with the checkpoint's own one-line message
-        model_sha256 = sha256_file(model_path)
+        for name, path in zip(tuple(model_path) if named else ("",), paths):
+            checkpoints[name] = read_checkpoint(path)  # fail now, with the checkpoint's own one-line message
+        shas = [sha256_file(path) for path in paths]
         if not config.ray:  # the units run on this machine: a device it lacks fails now, not in every unit
             from l2m.models import ModelError, resolve_device
 
@@ -635,7 +698,8 @@ def evaluate(
                 resolve_device(config.device)
             except ModelError as exc:
                 raise EvaluateError(str(exc)) from None
-    model = None if model_path is None else str(model_path)
+    model = dict(zip(model_path, paths)) if named else paths[0] if paths else None
+    model_sha256 = dict(zip(model_path, shas)) if named and shas else shas[0] if shas else None
     units = plan_units(config, model, out, model_sha256, rl_paths)
     refuse_other_recipes(units, config.overwrite)
     results, failed = [], []
@@ -666,7 +730,7 @@ def evaluate(
     report = aggregate(results + extra, config)
     report["model"] = model
     report["rl_models"] = rl_paths
-    report["samples"] = learned_samples(config, checkpoint, rl_paths)
+    report["samples"] = learned_samples(config, checkpoints, rl_paths)
     report["config"] = config.to_json()
     report["recipe"] = {"stage": "evaluate", "result_version": RESULT_VERSION, "model_sha256": model_sha256, "config": config.to_json()}
     write_json_atomic(out / "report.json", report)

@@ -10,15 +10,18 @@ import pytest
 from l2m.cli import app
 from l2m.options import build_config, config_options, field_comments
 from l2m.pipeline.collect import CollectConfig
+from l2m.pipeline.compare_sampling import CompareConfig
 from l2m.pipeline.demo import DemoConfig
 from l2m.pipeline.evaluate import EvalConfig
 from l2m.pipeline.labels.backproject import LabelConfig
+from l2m.pipeline.loop import LoopConfig
 from l2m.pipeline.play import PlayConfig
 from l2m.pipeline.stage import EXECUTION_HELP, is_execution
 from l2m.pipeline.train import TrainConfig
 from typer.main import get_command
 
-COMMANDS = {"collect": CollectConfig, "label": LabelConfig, "train": TrainConfig, "evaluate": EvalConfig, "play": PlayConfig}
+COMMANDS = {"collect": CollectConfig, "label": LabelConfig, "train": TrainConfig, "evaluate": EvalConfig, "play": PlayConfig,
+            "loop": LoopConfig, "compare-sampling": CompareConfig}
 
 
 def leaf_fields(cls: type, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], dataclasses.Field, type]]:

@@ -18,6 +18,9 @@ Keys of the report (all numbers are plain JSON):
   ``navigation_success_ratio`` (``nav+affordance`` over ``nav``, success rate
   over all maps), and the same three ``*_vs_depth``, at the top level. A ratio
   over a baseline of 0 is ``null``, and so is its interval.
+- Several models (agents named ``agent[model]``): ratios are per named agent, the
+  headline ratios and ``segmentation`` are the first model's, and
+  ``segmentation_by_model[model][split]`` holds every model's.
 
 Beside every mean and rate ``<figure>`` sits ``<figure>_ci95: [low, high]``, its
 95% interval (:mod:`~l2m.pipeline.views.stats`: Wilson for rates, a percentile
@@ -46,8 +49,18 @@ SPLITS = ("dense", "sparse", "all")
 DEPTH = "-depth"  # the suffix of the depth-image geometric agents, the stronger baseline
 
 
+def _base(agent: str) -> str:
+    """``frontier+affordance[active-40]`` -> ``frontier+affordance``: the agent without its model's name."""
+    return agent.split("[", 1)[0]
+
+
 def _twin(agent: str) -> str:
-    return agent.removesuffix("+affordance")
+    return _base(agent).removesuffix("+affordance")
+
+
+def _first(agents, base: str) -> str:
+    """The first model's name of agent ``base`` (the headline's), ``base`` itself with one unnamed model."""
+    return next((a for a in agents if _base(a) == base), base)
 
 
 def _ratio(num: float | None, den: float | None) -> float | None:
@@ -224,7 +237,7 @@ def _ratios(results: list[dict], config, exploration: dict, navigation: dict) ->
             ratios[task + suffix] = {}
             for split, agents in table.items():
                 for agent in agents:
-                    if not agent.endswith("+affordance") or baseline_of(agent) not in agents:
+                    if not _base(agent).endswith("+affordance") or baseline_of(agent) not in agents:
                         continue
                     paired = _paired_ratio(results, task, split, agent, baseline_of(agent), value)
                     row = ratios[task + suffix].setdefault(split, {})
@@ -242,10 +255,10 @@ HEADLINES = {  # top-level key -> (ratios table, split, agent)
 }
 
 
-def _segmentation(results: list[dict]) -> dict:
+def _segmentation(results: list[dict], model: str = "") -> dict:
     out = {}
     for split in SPLITS:
-        rs = [r for r in results if r["task"] == "segmentation" and _in(r, split)]
+        rs = [r for r in results if r["task"] == "segmentation" and r.get("model", "") == model and _in(r, split)]
         if not rs:
             continue
         tp, fp, fn = (sum(r[k] for r in rs) for k in ("tp", "fp", "fn"))
@@ -268,16 +281,21 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     for r in results:
         if r["map_seed"] not in maps[r["split"]]:
             maps[r["split"]].append(r["map_seed"])
+    models = list(dict.fromkeys(r.get("model", "") for r in results if r["task"] == "segmentation"))
+    explorer, navigator = _first(config.exploration_agents, "frontier+affordance"), _first(config.navigation_agents, "nav+affordance")
     report = {
         "maps": {k: sorted(v) for k, v in maps.items()},
         "exploration": exploration,
         "navigation": navigation,
-        "segmentation": _segmentation(results),
+        "segmentation": _segmentation(results, models[0] if models else ""),
         "ratios": ratios,
     }
     for key, (table, split, agent) in HEADLINES.items():
+        agent = explorer if agent == "frontier+affordance" else navigator  # the first model's
         row = ratios.get(table, {}).get(split, {})
         report[key], report[f"{key}_ci95"], report[f"{key}_p_value"] = (row.get(agent), row.get(f"{agent}_ci95"), row.get(f"{agent}_p_value"))
+    if any(models):
+        report["segmentation_by_model"] = {m: _segmentation(results, m) for m in models}
     return report
 
 
@@ -311,7 +329,9 @@ def _ratio_cell(ratios: dict, split: str, agent: str) -> str:
 def write_markdown(report: dict[str, Any]) -> str:
     """report.md: the headline ratios with their intervals and p-values, then a table per task."""
     lines = ["# Evaluation report", ""]
-    if report.get("model"):
+    if isinstance(report.get("model"), dict):
+        lines += ["Models (the headline is the first's): " + ", ".join(f"{n} = `{p}`" for n, p in report["model"].items()), ""]
+    elif report.get("model"):
         lines += [f"Model: `{report['model']}`", ""]
     maps = report["maps"]
     lines += [f"Maps: hazard-dense {maps['dense']}, hazard-sparse {maps['sparse']}.", ""]
@@ -366,11 +386,12 @@ def write_markdown(report: dict[str, Any]) -> str:
         lines.append("")
     if report["segmentation"]:
         lines += ["## Segmentation (non-navigable class, P > 0.5, against ground truth)", ""]
-        lines += ["| split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|"]
-        for split, row in report["segmentation"].items():
-            lines.append(
-                f"| {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} |"
-            )
+        lines += ["| model | split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        for model, rows in report.get("segmentation_by_model", {"": report["segmentation"]}).items():
+            for split, row in rows.items():
+                lines.append(
+                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} |"
+                )
         lines.append("")
     return "\n".join(lines)
 
