@@ -72,6 +72,9 @@ def ray_connection(address: str, num_cpus: int | None = None, **init: Any) -> It
         ray.shutdown()
 
 
+WAIT_S = 0.2  # [s] between checks for Ctrl-C while tasks run
+
+
 def _task(fn: Callable[[U], R], cwd: str, unit: U) -> R:
     """One unit in a Ray worker, in the driver's working directory if this node has it."""
     if os.getcwd() != cwd:
@@ -92,7 +95,9 @@ def run_on_ray(
         pending = {task.remote(fn, cwd, unit): unit for unit in units}
         try:
             while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
+                # A bounded wait: Python runs a signal handler (Ctrl-C) only between calls, and an
+                # unbounded ray.wait blocks in C until a task finishes.
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=WAIT_S)
                 for ref in done:
                     unit = pending.pop(ref)
                     try:
