@@ -11,8 +11,8 @@ import dataclasses
 import json
 import os
 import signal
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -168,28 +168,41 @@ def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray
     assert blocked.is_file() and all(p.stat().st_mtime_ns == t for p, t in written.items())
 
 
-def _sleepy(unit: tuple[int, str]) -> int:
-    """Writes its worker's pid to ``DIR/started-N``, sleeps a minute, then writes ``DIR/done-N``."""
+_SLEEPY_RUN = """
+import os, sys, time
+from pathlib import Path
+from l2m.pipeline.executor import run_units
+
+def sleepy(unit):  # defined in __main__, so Ray's workers get it by value
     n, folder = unit
     (Path(folder) / f"started-{n}").write_text(str(os.getpid()))
     time.sleep(60)
     (Path(folder) / f"done-{n}").write_text("")
     return n
 
+list(run_units(sleepy, [(n, sys.argv[1]) for n in range(4)], workers=2, ray="local"))
+"""
 
-def test_ctrl_c_cancels_the_submitted_tasks(ray_instance, tmp_path):
-    def interrupt_once_two_run() -> None:
-        deadline = time.monotonic() + 60
-        while len(list(tmp_path.glob("started-*"))) < 2 and time.monotonic() < deadline:
+
+def test_ctrl_c_cancels_the_submitted_tasks(tmp_path):
+    # A command of its own, as a user runs it: Ctrl-C reaches a process in a fresh state (signal
+    # handlers and all), with its own local Ray instance of 2 CPUs.
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    proc = subprocess.Popen([sys.executable, "-c", _SLEEPY_RUN, str(tmp_path)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(tmp_path.glob("started-*"))) < 2 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends
-
-    threading.Thread(target=interrupt_once_two_run, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        list(run_units(_sleepy, [(n, str(tmp_path)) for n in range(4)], ray="local"))
+        assert len(list(tmp_path.glob("started-*"))) == 2, "two tasks run on the 2 CPUs, two wait"
+        proc.send_signal(signal.SIGINT)  # what Ctrl-C sends
+        out, _ = proc.communicate(timeout=50)  # well before the tasks' 60 s sleep ends
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode != 0 and b"KeyboardInterrupt" in out, out.decode(errors="replace")[-2000:]
     running = {int(p.read_text()) for p in tmp_path.glob("started-*")}
-    assert len(running) == 2, "two tasks run on the 2 CPUs, two wait"
     assert not _wait_until_dead(running, 30), "a cancelled task's worker is still running"
     time.sleep(2.0)  # a queued task that was not cancelled would start now
-
     assert len(list(tmp_path.glob("started-*"))) == 2 and not list(tmp_path.glob("done-*"))
