@@ -10,7 +10,9 @@ threads on two shared cores oversubscribe). The run directory holds:
 - ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically;
 - ``tb/PPO_1/``: SB3's TensorBoard logs (``rollout/ep_rew_mean`` is the training curve);
 - ``ppo.zip``: the final policy, the file ``evaluate --rl-model`` takes;
-- ``train_rl.json``: samples (env steps), wall time, env steps/s, the mean return of the last episodes.
+- ``train_rl.json``: samples (env steps), wall time, env steps/s, the mean return of the last episodes,
+  and the training curve (``rollout/ep_rew_mean`` against env steps, read back from the TensorBoard logs);
+- ``curve.png``: that curve, once an episode has finished.
 
 ``resume`` continues from the newest checkpoint with its step count, optimiser
 state and TensorBoard run; the environments restart their episodes (their state
@@ -33,7 +35,8 @@ from .rl import RLError, require_rl
 from .rl.config import RLEnvConfig, RLTrainConfig
 from .stage import RecipeMismatch, mismatch_message, recipe_of
 
-CONFIG, REPORT, FINAL, CHECKPOINTS = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints"
+CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints", "curve.png"
+CURVE_TAG = "rollout/ep_rew_mean"  # SB3's mean return of the last RETURN_WINDOW episodes, logged every rollout
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
 
@@ -151,6 +154,39 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
     }
     if report["env_steps_per_s"]:
         report["hours_per_2M_samples"] = round(2_000_000 / report["env_steps_per_s"] / 3600, 1)
+    report["curve"] = training_curve(out / "tb")
+    if report["curve"]["samples"]:
+        write_curve_plot(report["curve"], config.task, out / CURVE)
     write_json_atomic(out / REPORT, report)
     return report
+
+
+def training_curve(tb_dir: Path) -> dict[str, list]:
+    """``rollout/ep_rew_mean`` against env steps from every TensorBoard run under ``tb_dir`` (a resumed run
+    logs into its own run directory: the curve continues across them; a later value at a step wins)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    points: dict[int, float] = {}
+    for run in sorted(p for p in Path(tb_dir).iterdir() if p.is_dir()) if Path(tb_dir).is_dir() else []:
+        events = EventAccumulator(str(run), size_guidance={"scalars": 0})  # 0: keep every point
+        events.Reload()
+        if CURVE_TAG in events.Tags()["scalars"]:
+            points.update({int(e.step): round(float(e.value), 4) for e in events.Scalars(CURVE_TAG)})
+    steps = sorted(points)
+    return {"samples": steps, "mean_episode_return": [points[s] for s in steps]}
+
+
+def write_curve_plot(curve: dict[str, list], task: str, path: Path) -> None:
+    """The training curve as a PNG: mean episode return (last episodes) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .views.report import save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(curve["samples"], curve["mean_episode_return"])
+    ax.set(xlabel="env steps (samples)", ylabel=f"mean return, last {RETURN_WINDOW} episodes", title=f"PPO, {task}")
+    save_figure(fig, path)
 

@@ -26,7 +26,7 @@ from l2m.pipeline.rl import envs as rl_envs  # noqa: E402
 from l2m.pipeline.rl.config import InputConfig, RLEnvConfig, RLTrainConfig  # noqa: E402
 from l2m.pipeline.rl.envs import L2MEnv  # noqa: E402
 from l2m.pipeline.rl.policy_input import egocentric_crop  # noqa: E402
-from l2m.pipeline.train_rl import train_rl  # noqa: E402
+from l2m.pipeline.train_rl import CURVE_TAG, train_rl, training_curve, write_curve_plot  # noqa: E402
 from l2m.sim.env import Env  # noqa: E402
 from l2m.sim.rooms import build_room  # noqa: E402
 from l2m.sim.types import FORWARD, LEFT, StepInfo  # noqa: E402
@@ -176,7 +176,8 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
         train_rl(dataclasses.replace(config, steps=128, seed=1), out, resume=True, quiet=True)
     second = train_rl(dataclasses.replace(config, steps=128), out, resume=True, quiet=True)
     assert second["samples"] == 128 and second["resumed_from"] == 64 and second["samples_this_run"] == 64
-    assert json.loads((out / "train_rl.json").read_text())["samples"] == 128
+    recorded = json.loads((out / "train_rl.json").read_text())
+    assert recorded["samples"] == 128 and recorded["curve"] == training_curve(out / "tb")
     runs = list((out / "tb").iterdir())
     assert len(runs) == 1 and any(p.name.startswith("events.out.tfevents") for p in runs[0].iterdir())
 
@@ -195,6 +196,22 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
         evaluate(dataclasses.replace(eval_config, exploration_agents=("ppo",)), None, tmp_path / "eval2", quiet=True)
     with pytest.raises(EvaluateError, match="two ppo models"):
         evaluate(eval_config, None, tmp_path / "eval3", quiet=True, rl_models=(out / "ppo.zip", out / "ppo.zip"))
+
+
+def test_training_curve_continues_across_a_resumed_runs_logs(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    for run, points in (("PPO_1", [(256, 1.0), (512, 2.5)]), ("PPO_2", [(512, 3.0), (768, 4.0)])):
+        writer = SummaryWriter(str(tmp_path / "tb" / run))
+        for step, value in points:
+            writer.add_scalar(CURVE_TAG, value, step)
+            writer.add_scalar("train/loss", -value, step)  # other tags are not the curve
+        writer.close()
+    curve = training_curve(tmp_path / "tb")
+    assert curve == {"samples": [256, 512, 768], "mean_episode_return": [1.0, 3.0, 4.0]}
+    assert training_curve(tmp_path / "no-such-dir") == {"samples": [], "mean_episode_return": []}
+    write_curve_plot(curve, "exploration", tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):

@@ -403,7 +403,6 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from l2m.datasets.files import atomic_path
 
     written = []
     exploration = {k: v for k, v in report["exploration"].items() if k != "all" and v}
@@ -416,7 +415,7 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
                 ax.fill_between(c["steps"], c["ci95_low"], c["ci95_high"], alpha=0.25, color=line.get_color())
             ax.set(title=f"hazard-{split}", xlabel="step", ylabel="explored area [m²]")
             ax.legend(loc="upper left")
-        written.append(_save(fig, out_dir / "coverage.png", atomic_path, plt))
+        written.append(save_figure(fig, out_dir / "coverage.png"))
     navigation = report["navigation"].get("all")
     if navigation:
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -429,11 +428,15 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
             ax.fill_between(x, [ci[0] for _, _, ci in finite], [ci[1] for _, _, ci in finite], step="post", alpha=0.2, color=line.get_color())
         ax.set(xlabel="maximum damage permitted", ylabel="success rate", ylim=(0, 1.05), title="navigation")
         ax.legend(loc="upper left")
-        written.append(_save(fig, out_dir / "success_vs_damage.png", atomic_path, plt))
+        written.append(save_figure(fig, out_dir / "success_vs_damage.png"))
     return written
 
 
-def _save(fig, path: Path, atomic_path, plt) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as a PNG, atomically and without a timestamp (same data, same bytes); close it."""
+    import matplotlib.pyplot as plt
+    from l2m.datasets.files import atomic_path
+
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
