@@ -131,7 +131,11 @@ def test_fusion_makes_scanline_obstacles_impassable_and_cost_rise_with_p():
     hazard = np.array([[0.0, 0.3, 0.7, 1.0, 0.0, 0.0]], dtype=np.float32)
     cost = fuse_cost(occupancy, known, hazard, known.copy(), config)[0]
     assert cost[0] == 1.0 and np.isinf(cost[4]) and cost[5] == config.unknown_cost
-    assert cost[0] < cost[1] < cost[2] < cost[3] == pytest.approx(1 + config.hazard_cost)
+    # P = 0.3: the model calls it navigable, so it costs what floor seen safe costs (never more than unknown).
+    assert cost[0] == cost[1] == 1.0 <= config.unknown_cost
+    assert cost[1] < cost[2] < cost[3] == pytest.approx(1 + config.hazard_cost)
+    t = config.hazard_threshold
+    assert cost[2] == pytest.approx(1 + config.hazard_cost * ((0.7 - t) / (1 - t)) ** config.hazard_power)
     geometric_only = fuse_cost(occupancy, known, None, None, config)[0]
     assert (geometric_only[:4] == 1.0).all()
 

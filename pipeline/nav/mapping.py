@@ -12,7 +12,8 @@ Every map here is a raster of square cells aligned with the odometry frame
   lie on the floor, carried to the ground plane with the same camera model, plus
   the pixels of things lower than the camera (what the scanline cannot see).
 - :func:`fuse_cost`: scanline obstacles are impassable (``inf``), every other
-  observed cell costs ``1 + hazard_cost * P ** hazard_power``.
+  observed cell costs 1, plus ``hazard_cost * ((P - t) / (1 - t)) ** hazard_power`` where P is above
+  ``t = hazard_threshold`` (the model calls the cell non-navigable).
 - :func:`depth_obstacles`: the stronger geometric baseline's obstacles, every
   pixel between the floor and the body's height (``obstacles_from="depth"``).
 - :class:`GlobalMap` (G): the egocentric maps are accumulated at the *estimated*
@@ -53,6 +54,9 @@ class MapConfig:
     obstacle_threshold: float = 0.5  # an averaged scanline occupancy at or above this is an obstacle
     hazard_cost: float = 40.0  # extra cost of a cell with P(non-navigable) = 1
     hazard_power: float = 2.0  # cost grows as P ** power: confident hazards cost much, model noise little
+    # Below this P the model calls the cell navigable, and it costs what seen floor costs: charging model noise
+    # on seen floor made unknown space (cost 1) cheaper than floor seen safe, and the agent wandered into it.
+    hazard_threshold: float = 0.5  # P(non-navigable) from which hazard cost starts, rising to hazard_cost at P = 1
     hazard_margin: float = 0.25  # hazard cost is spread this far around each cell [m] (the body's extent)
     unknown_cost: float = 1.0  # cost of an unobserved cell: optimistic, so paths may cross unknown space
     layers: LayerConfig = field(default_factory=LayerConfig)  # bumper, damage and moving-thing layers
@@ -71,6 +75,8 @@ class MapConfig:
             problems.append(f"semantic_range must be in (0, max_range], got {self.semantic_range}")
         if not 0 < self.update_rate <= 1:
             problems.append(f"update_rate must be in (0, 1], got {self.update_rate}")
+        if not 0 <= self.hazard_threshold < 1:
+            problems.append(f"hazard_threshold must be in [0, 1), got {self.hazard_threshold}")
         if self.hazard_cost < 0 or self.unknown_cost < 1:
             problems.append("hazard_cost must be >= 0 and unknown_cost >= 1 (A* needs every step to cost >= 1)")
         if problems:
@@ -324,7 +330,8 @@ def fuse_cost(
 ) -> np.ndarray:
     """The fusion F(M^S, M^G): a float32 cost per cell, ``inf`` for scanline obstacles.
 
-    Observed cells cost ``1 + hazard_cost * P ** hazard_power`` (P spread over
+    Observed cells cost ``1 + hazard_cost * ((P - t) / (1 - t)) ** hazard_power`` above ``t =
+    hazard_threshold`` and 1 below it (P spread over
     ``hazard_margin`` by a maximum filter, so a path keeps the body off the
     hazard, not only its centre); unobserved cells cost ``unknown_cost`` (or the
     spread hazard cost, whichever is higher).
@@ -344,7 +351,9 @@ def fuse_cost(
         p = np.where(hazard_known[win], hazard[win], 0.0).astype(np.float32)
         if margin >= 1:
             p = cv2.dilate(p, disk(margin))
-        np.maximum(cost[win], 1.0 + config.hazard_cost * p**config.hazard_power, out=cost[win])
+        t = config.hazard_threshold
+        excess = np.clip((p - t) / (1.0 - t), 0.0, 1.0)
+        np.maximum(cost[win], 1.0 + config.hazard_cost * excess**config.hazard_power, out=cost[win])
     cost[occupancy_known & (occupancy >= config.obstacle_threshold)] = np.inf
     return cost
 
