@@ -107,6 +107,9 @@ def field_comments(cls: type) -> dict[str, str]:
     return comments
 
 
+OUTER_ONLY = ("resume", "overwrite")  # execution fields only the outermost config offers as options
+
+
 def config_options(cls: type, prefix: tuple[str, ...] = (), only: tuple[str, ...] | None = None, defaults: Any = None) -> list[ConfigOption]:
     """The options of every field of ``cls`` (or of the top-level fields ``only``), recursing into nested dataclass fields.
 
@@ -119,6 +122,8 @@ def config_options(cls: type, prefix: tuple[str, ...] = (), only: tuple[str, ...
     for f in dataclasses.fields(cls):
         if only is not None and f.name not in only:
             continue
+        if prefix and f.name in OUTER_ONLY and is_execution(f):
+            continue  # a nested stage resumes (or not) as the command that runs it says
         hint, default = hints[f.name], getattr(defaults, f.name)
         if dataclasses.is_dataclass(hint):
             options += config_options(hint, prefix + (f.name,), defaults=default)

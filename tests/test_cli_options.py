@@ -8,7 +8,7 @@ import typing
 
 import pytest
 from l2m.cli import app
-from l2m.options import build_config, config_options, field_comments
+from l2m.options import OUTER_ONLY, build_config, config_options, field_comments
 from l2m.pipeline.collect import CollectConfig
 from l2m.pipeline.compare_sampling import CompareConfig
 from l2m.pipeline.demo import DemoConfig
@@ -25,10 +25,13 @@ COMMANDS = {"collect": CollectConfig, "label": LabelConfig, "train": TrainConfig
 
 
 def leaf_fields(cls: type, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], dataclasses.Field, type]]:
-    """(path, field, owning class) of every non-dataclass field, recursing into nested configs."""
+    """(path, field, owning class) of every non-dataclass field, recursing into nested configs (whose resume and
+    overwrite belong to the outer command)."""
     hints = typing.get_type_hints(cls)
     leaves = []
     for f in dataclasses.fields(cls):
+        if prefix and f.name in OUTER_ONLY and is_execution(f):
+            continue
         if dataclasses.is_dataclass(hints[f.name]):
             leaves += leaf_fields(hints[f.name], prefix + (f.name,))
         else:
@@ -87,6 +90,12 @@ def test_execution_options_are_spelled_and_explained_the_same_on_every_command()
         for _, f, _ in leaf_fields(cls):
             if is_execution(f):
                 assert f.name in EXECUTION_HELP, f"{cls.__name__}.{f.name}: an execution field with its own spelling"
+
+
+def test_a_nested_stage_offers_no_resume_or_overwrite_of_its_own():
+    # loop always resumes its rounds' collect, label and train; an option saying otherwise would be ignored.
+    flags = params_by_flag("loop")
+    assert "--train-resume" not in flags and "--train-overwrite" not in flags and "--train-epochs" in flags
 
 
 def test_a_field_without_a_help_comment_is_refused():
