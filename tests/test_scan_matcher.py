@@ -54,3 +54,22 @@ def test_a_good_estimate_stays_put_and_an_empty_map_changes_nothing():
     assert math.hypot(pose[0] - info.true_pose[0], pose[1] - info.true_pose[1]) < 0.05
     empty = GlobalMap(MapConfig(), info.true_pose[:2])
     assert ScanMatcher().correct(obs.depth, env.camera, empty, (1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
+
+
+def test_with_exact_odometry_and_depth_matching_every_step_adds_no_drift():
+    # The 30 m hall of tests/test_nav_stack.py. Gating the scan on cells the map had observed (the scanline
+    # observes to 10 m, the reference holds hits to 6 m) let the far ends of oblique walls turn the estimate:
+    # 0.34 m off by the end of this path with nothing to correct.
+    stubs = [(x, 0.0, x + 0.5, 3.5) for x in (5.0, 15.0, 25.0)] + [(x, 2.5, x + 0.5, 6.0) for x in (10.0, 20.0)]
+    world = build_room(30, 6, start=(1.0, 1.0, 0.0), goal=(29.0, 5.0), pillars=stubs)
+    env = Env(world, EnvConfig(width=64, height=48, monsters=False, odom_noise=0.0, depth_noise=0.0))
+    agent = make_agent("nav", config=AgentConfig(scan_matching=True))
+    obs, info = env.reset(seed=0)
+    agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal))
+    feedback, worst, start = None, 0.0, info.true_pose
+    for _ in range(400):
+        action = agent.act(obs, feedback)
+        worst = max(worst, math.hypot(agent.pose[0] - info.true_pose[0], agent.pose[1] - info.true_pose[1]))
+        obs, feedback, info = env.step(action)
+    assert math.hypot(info.true_pose[0] - start[0], info.true_pose[1] - start[1]) > 25.0  # it went down the hall
+    assert worst <= 0.1

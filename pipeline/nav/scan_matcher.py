@@ -21,10 +21,21 @@ Kalman update: the variance grows with every odometry step, :meth:`ScanMatcher.p
 and shrinks with every match; odometry is precise over a step and drifts over
 many, the match is unbiased but noisy); otherwise odometry stands. After the correction the agent registers the scan's
 hits at the corrected pose (:meth:`ScanMatcher.register`): the surface points
-are kept per cell as a mean, so the reference is finer than the grid. Only hits that land, at the prediction, on cells the map has
-observed are matched: a wall seen for the first time has no counterpart yet,
-and would pull the scan along itself toward the part already mapped. Points on monsters simply score
-low: the field is bounded, so outliers cannot drag the pose.
+are kept per cell as a mean, so the reference is finer than the grid. Only hits that land, at the prediction,
+within the search window plus ``gate_cells`` of a registered surface are matched: a wall seen for the first time has no counterpart
+yet, and would pull the scan along itself toward the part already mapped. (Gating on cells the occupancy map
+has *observed* was not enough: the scanline observes up to 10 m, the reference holds hits up to 6 m, and with
+exact odometry and depth the far ends of oblique walls turned the estimate by ~0.05 degrees a step, 0.34 m off
+after the 30 m hall of the tests.) Points on monsters simply score low: the field is bounded, so outliers
+cannot drag the pose.
+
+What it does not do: with the sim's 2 % odometry noise the estimate still drifts as much as dead reckoning
+(0.1-0.9 m after that hall). Each new stretch of wall is registered at the pose of the moment, so the
+reference inherits the estimate's error; the error random-walks at the rate new surfaces are registered,
+and the scan's heading error at registration (a few tenths of a degree with 2 % depth noise) is no
+smaller than the odometry's over the same stretch. Matched against a reference registered at the true poses
+(a diagnostic only), the same matcher holds the pose within 0.06 m. Closing that gap needs loop closure
+or a better sensor, not a finer search; so ``AgentConfig.scan_matching`` stays off by default.
 """
 
 from __future__ import annotations
@@ -59,6 +70,7 @@ class ScanMatcherConfig:
     scan_rows: int = 9  # each column's range is the median of the centre row and the rows above it, this many
     min_points: int = 12  # fewer hits in range: keep the odometry prediction
     min_score: float = 0.35  # the best pose's mean likelihood must reach this to be believed
+    gate_cells: float = 1.0  # only hits within search_xy plus this of a registered surface at the prediction are matched [cells]
     # The estimate and the match are fused by their variances (a Kalman update, diagonal): the estimate's
     # variance grows with the odometry's noise per step, the match's is fixed.
     odometry_noise: float = 0.02  # std of the odometry's error per metre moved and per radian turned (its datasheet)
@@ -74,6 +86,8 @@ class ScanMatcherConfig:
             raise ConfigError("invalid ScanMatcherConfig: steps, sigma, priors and max_range must be > 0, windows >= 0")
         if min(self.odometry_noise, self.match_xy, self.match_theta_deg) <= 0:
             raise ConfigError("invalid ScanMatcherConfig: odometry_noise, match_xy and match_theta_deg must be > 0")
+        if self.gate_cells <= 0:
+            raise ConfigError("invalid ScanMatcherConfig: gate_cells must be > 0")
         if self.scan_rows < 1 or self.min_points < 3 or not 0 <= self.min_score <= 1 or self.prior_weight < 0:
             raise ConfigError("invalid ScanMatcherConfig: min_points >= 3, min_score in [0, 1], prior_weight >= 0")
 
@@ -123,9 +137,9 @@ class ScanMatcher:
         field = _likelihood_field(gmap, prediction[:2], cfg.max_range + cfg.search_xy + 1.0, cfg.sigma)
         if field is None:
             return prediction
-        # Only hits on what the map has seen carry information: a wall seen for the first time would
+        # Only hits near a registered surface carry information: a wall seen for the first time would
         # otherwise pull the scan along itself toward the part already mapped.
-        points = points[_seen(gmap, _to_world(points, prediction))]
+        points = points[_near_surface(field, _to_world(points, prediction), cfg.search_xy / gmap.grid.cell_size + cfg.gate_cells)]
         if len(points) < cfg.min_points:
             return prediction
         coarse = _search(points, field, prediction, (0.0, 0.0, 0.0), cfg.search_xy, cfg.coarse_xy, cfg.search_theta_deg, cfg.coarse_theta_deg, cfg)
@@ -156,6 +170,7 @@ class _Field:
 
     point: np.ndarray
     normal: np.ndarray
+    distance: np.ndarray  # (h, w) distance from each cell to the nearest registered cell [cells]
     row0: int
     col0: int
     origin: tuple[float, float]  # world xy of the map's cell (0, 0) corner [m]
@@ -190,21 +205,32 @@ def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: floa
     cxx, cyy, cxy = box(w * mx * mx) / sw - ex * ex, box(w * my * my) / sw - ey * ey, box(w * mx * my) / sw - ex * ey
     along = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # the direction of largest spread: the surface
     normal = np.stack([-np.sin(along), np.cos(along)], axis=-1)
-    _, labels = cv2.distanceTransformWithLabels((~hit).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    distance, labels = cv2.distanceTransformWithLabels((~hit).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
     rows, cols = np.nonzero(hit)  # label k (1-based) is the k-th zero pixel in row-major order
     nearest = (rows[labels - 1], cols[labels - 1])
     point = np.stack([mx[nearest], my[nearest]], axis=-1)
-    return _Field(point, normal[nearest], r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+    return _Field(point, normal[nearest], distance, r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+
+
+def _window_cells(field: _Field, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(row, col, inside) of world points (..., 2) in the field's window; outside points get cell (0, 0)."""
+    col = np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
+    row = np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
+    h, w = field.point.shape[:2]
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    return np.where(inside, row, 0), np.where(inside, col, 0), inside
+
+
+def _near_surface(field: _Field, xy: np.ndarray, gate_cells: float) -> np.ndarray:
+    """(N,) bool: the world points (N, 2) lie within ``gate_cells`` of a registered surface."""
+    row, col, inside = _window_cells(field, xy)
+    return inside & (field.distance[row, col] <= gate_cells)
 
 
 def _lookup(field: _Field, xy: np.ndarray) -> np.ndarray:
     """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface (along
     its normal, plus how far the point lies past the surface's cell along it); 0 outside the window."""
-    col = np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
-    row = np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
-    h, w = field.point.shape[:2]
-    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    row, col = np.where(inside, row, 0), np.where(inside, col, 0)
+    row, col, inside = _window_cells(field, xy)
     offset = xy - field.point[row, col]
     normal = field.normal[row, col]
     across = (offset * normal).sum(axis=-1)
@@ -216,14 +242,6 @@ def _to_world(points: np.ndarray, pose: Pose) -> np.ndarray:
     """Body-frame points (N, 2) seen from ``pose``, in world xy (N, 2) [m]."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     return np.stack([pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]], axis=1)
-
-
-def _seen(gmap: GlobalMap, xy: np.ndarray) -> np.ndarray:
-    """(N,) bool: the world points lie in a cell the map has observed."""
-    cells = gmap.grid.to_cell(xy)
-    inside = gmap.grid.contains(cells)
-    cells = np.clip(cells, 0, np.asarray(gmap.grid.shape) - 1)
-    return inside & gmap.known[cells[:, 0], cells[:, 1]]
 
 
 def _score_at(points: np.ndarray, field: _Field, pose: Pose) -> float:
