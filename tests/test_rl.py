@@ -198,6 +198,26 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
         evaluate(eval_config, None, tmp_path / "eval3", quiet=True, rl_models=(out / "ppo.zip", out / "ppo.zip"))
 
 
+def test_the_trail_follows_the_map_when_it_grows_past_its_first_96_m():
+    # An exploration episode that went 48 m from its start grew the map and crashed the crop (the trail kept
+    # the first grid's shape): train-rl died 90k steps into an hour's run.
+    from l2m.pipeline.rl.policy_input import PolicyInput
+    from l2m.sim.camera import PinholeCamera
+    from l2m.sim.types import Observation
+
+    camera = PinholeCamera(32, 24, 60.0, 0.5)
+    inputs = PolicyInput(InputConfig(image="32x24", crop_pixels=16), camera, (0.0, 0.0, 0.0))
+    first = inputs.map.grid.shape
+    rgb, depth = np.zeros((24, 32, 3), np.uint8), np.full((24, 32), 5.0, np.float32)
+    for x in np.arange(0.0, 60.0, 0.25):
+        x_obs = inputs.observe(Observation(rgb=rgb, depth=depth, odometry=(float(x), 0.0, 0.0)))
+    assert inputs.map.grid.shape[1] > first[1]  # it grew
+    start = inputs.map.grid.to_cell(np.array([0.0, 0.0]))
+    assert inputs.map.visited[start[0], start[1]]  # the trail from before the growth is where it was
+    behind = x_obs["map_small"][..., 2]  # heading up: the trail runs from the centre to the bottom edge
+    assert behind[-1].max() > 0 and behind[0].max() == 0
+
+
 def test_training_curve_continues_across_a_resumed_runs_logs(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 

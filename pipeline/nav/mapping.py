@@ -388,6 +388,7 @@ class GlobalMap:
         "bumped": False,  # the body was stopped here by something the sensors did not show: lethal
         "hurt_step": np.float32(-1e9),  # the last step damage was taken here
         "moving_step": np.float32(-1e9),  # the last step something that moves was seen here
+        "visited": False,  # the body's trail, marked by whoever tracks it (the RL policy's input)
     }
 
     def __init__(self, config: MapConfig, centre: tuple[float, float]) -> None:

@@ -83,7 +83,6 @@ class PolicyInput:
         self.config = config
         self.camera = camera
         self.map = GlobalMap(MapConfig(), (float(start_odometry[0]), float(start_odometry[1])))
-        self.visited = np.zeros(self.map.grid.shape, dtype=bool)
         self.goal_xy: tuple[float, float] | None = None  # the goal in the odometry frame [m]
         if goal is not None:
             x0, y0, th = start_odometry
@@ -111,7 +110,7 @@ class PolicyInput:
         grid = self.map.grid
         cells = self._trail + grid.to_cell(np.asarray(pose[:2]))
         cells = cells[grid.contains(cells)]
-        self.visited[cells[:, 0], cells[:, 1]] = True
+        self.map.visited[cells[:, 0], cells[:, 1]] = True  # a map layer: it grows with the grid
         x = {
             **self.images(obs),
             "map_small": self._crop(pose, cfg.small_crop),
@@ -137,7 +136,7 @@ class PolicyInput:
         win = (slice(row0, row1), slice(col0, col1))
         known = self.map.known[win]
         obstacle = known & (self.map.occupancy[win] >= self.map.config.obstacle_threshold)
-        layers = np.stack([known, obstacle, self.visited[win]], axis=-1).view(np.uint8)  # bool is one byte: 0 / 1
+        layers = np.stack([known, obstacle, self.map.visited[win]], axis=-1).view(np.uint8)  # bool is one byte: 0 / 1
         np.multiply(layers, np.uint8(255), out=layers)
         corner = (grid.origin[0] + col0 * grid.cell_size, grid.origin[1] + row0 * grid.cell_size)
         return egocentric_crop(layers, corner, grid.cell_size, pose, extent, self.config.crop_pixels)
