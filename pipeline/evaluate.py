@@ -57,12 +57,12 @@ from l2m.datasets.walk_log import WalkEvent
 from l2m.errors import ConfigError, L2MError, invalid
 from l2m.models.spec import DEVICES
 from l2m.datasets.manifest import sha256_file
-from l2m.sim.camera import PinholeCamera
+from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map, hazard_split
 from l2m.sim.maps import MapSpecError, parse_map_spec
 from l2m.sim.types import EnvConfig, Feedback
-from l2m.sim.world import GRID_RES, LAVA_DAMAGE, Floor
+from l2m.sim.world import GRID_RES, HAZARDS, LAVA_DAMAGE, MONSTER_RADIUS, Floor
 
 from .executor import UnitFailure, ray_address_problem, run_units
 from .nav.agents import AGENT_NAMES, RL_AGENT_NAMES, AgentConfig, MappingAgent, agent_task, make_agent
@@ -539,13 +539,15 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     env = Env(world, config.env)
     model = _model(unit.model_path, config.threads, config.device)
     rng = np.random.default_rng(episode_seed(config, unit.map_seed, 10_000))
-    frames, truths = [], []
+    frames, truths, kinds = [], [], {kind: [] for kind in HAZARDS}
     for _ in range(config.segmentation_frames):
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"random_start": True})
         for _ in range(int(rng.integers(0, 8))):  # a few random steps: monsters move, views vary
             obs, _, info = env.step(int(rng.integers(3)))
         frames.append(rgbd_input(obs.rgb, obs.depth))
         truths.append(~info.navigability)
+        for kind, mask in hazard_pixels(world, env.camera, obs.depth, info.true_pose, info.monsters).items():
+            kinds[kind].append(mask & truths[-1])
     # The frames do not depend on the model: one batch per map, which a GPU (and the CPU) runs faster than frame by frame.
     pred = predict(model, np.stack(frames)) > 0.5  # (N, H, W) non-navigable
     truth = np.stack(truths)
@@ -553,6 +555,10 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
     fp = int((pred & ~truth).sum())
     fn = int((~pred & truth).sum())
     tn = int((~pred & ~truth).sum())
+    per_kind = {}
+    for kind, masks in kinds.items():
+        mask = np.stack(masks)
+        per_kind[f"{kind}_tp"], per_kind[f"{kind}_fn"] = int((pred & mask).sum()), int((~pred & mask).sum())
     return {
         "task": "segmentation",
         "model": unit.agent,  # the model's name; "" for a single unnamed model
@@ -563,7 +569,28 @@ def _segmentation(unit: Unit) -> dict[str, Any]:
         "fp": fp,
         "fn": fn,
         "tn": tn,
+        **per_kind,
     }
+
+
+def hazard_pixels(world, camera: PinholeCamera, depth: np.ndarray, true_pose, monsters: np.ndarray) -> dict[str, np.ndarray]:
+    """Ground truth, for measuring only: (H, W) bool masks of the pixels that show lava floor and monsters.
+
+    Each pixel is lifted with its depth at the true pose: lava if it lands on the floor (|z| <= 5 cm; 2 %
+    depth noise moves z by ~1 cm) of a lava cell, monster if it lands above the floor within a monster's
+    radius (+ 0.15 m of depth noise) of a monster's position.
+    """
+    d = np.nan_to_num(depth.astype(np.float64), nan=0.0, posinf=0.0)
+    points = camera_to_world(camera.lift_image(d), true_pose, camera.mount_height)
+    seen = d > 0
+    floor = seen & (np.abs(points[..., 2]) <= 0.05)
+    rows, cols = world.cell_of(points[..., 0], points[..., 1])
+    lava = floor & (world.floor[rows, cols] == Floor.LAVA)
+    monster = np.zeros_like(seen)
+    if len(monsters):
+        xy = points[..., :2][..., None, :] - np.asarray(monsters, np.float64)[None, None, :, :2]
+        monster = seen & ~floor & (np.hypot(xy[..., 0], xy[..., 1]).min(axis=-1) <= MONSTER_RADIUS + 0.15)
+    return {"lava": lava, "monster": monster}
 
 
 def _torch_threads() -> int | None:

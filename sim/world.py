@@ -21,6 +21,7 @@ BARREL_HEIGHT = 0.4  # m
 BARREL_RADIUS = 0.3  # m
 MONSTER_HEIGHT = 1.2  # m, taller than the camera
 MONSTER_RADIUS = 0.3  # m
+HAZARDS = ("lava", "monster")  # what hurts the agent, by the names damage sources carry
 
 LAVA_DAMAGE = 20.0  # health per step standing on hazard floor
 MONSTER_DAMAGE = 4.0  # health per step in contact with a monster

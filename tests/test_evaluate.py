@@ -15,7 +15,7 @@ from l2m.models.inference import CHECKPOINT_FORMAT
 from l2m.models.unet import build_model
 from l2m.datasets.manifest import sha256_file
 from l2m.errors import ConfigError
-from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, parse_models, relative_goal
+from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, hazard_pixels, parse_models, relative_goal
 from l2m.pipeline.stage import RecipeMismatch
 from l2m.pipeline.nav.agents import make_agent
 from l2m.sim.env import Env
@@ -210,3 +210,22 @@ def test_a_checkpoint_rewritten_at_the_same_path_is_loaded_again(tmp_path):
         os.utime(path, ns=(seed * 10**9, seed * 10**9))  # two writes within one clock tick would share an mtime
         predictions.append(model_affordance(str(path), device="cpu")(frame))
     assert not np.array_equal(predictions[0], predictions[1]), "the first checkpoint's network was reused"
+
+
+def test_hazard_pixels_find_the_lava_and_the_monster_in_view():
+    # Lava 2-3 m ahead, a monster 5 m ahead behind it; the agent looks down the room.
+    world = build_room(8, 4, start=(0.5, 2.0, 0.0), lava=[(2.5, 1.0, 3.5, 3.0)], monsters=[(5.5, 2.0)])
+    env = Env(world, EnvConfig(width=64, height=48, monsters=True, depth_noise=0.0))
+    obs, info = env.reset(seed=0)
+    masks = hazard_pixels(world, env.camera, obs.depth, info.true_pose, info.monsters)
+    lava, monster = masks["lava"], masks["monster"]
+    assert lava.sum() > 20 and monster.sum() > 20 and not (lava & monster).any()
+    assert not (lava & info.navigability).any() and not (monster & info.navigability).any()
+    rows = np.nonzero(lava)[0]
+    assert rows.min() > env.camera.cy  # lava is floor: below the horizon
+    # Without the monster's position nothing is a monster; a room without lava has no lava pixels.
+    assert not hazard_pixels(world, env.camera, obs.depth, info.true_pose, np.zeros((0, 2)))["monster"].any()
+    plain = build_room(8, 4, start=(0.5, 2.0, 0.0))
+    env = Env(plain, EnvConfig(width=64, height=48, monsters=False, depth_noise=0.0))
+    obs, info = env.reset(seed=0)
+    assert not hazard_pixels(plain, env.camera, obs.depth, info.true_pose, info.monsters)["lava"].any()

@@ -162,3 +162,19 @@ def test_report_is_deterministic_and_the_markdown_shows_intervals_and_p_values()
     ci = report["exploration_dense_ratio_ci95"]
     assert f"| `exploration_dense_ratio` | {report['exploration_dense_ratio']:.2f} | [{ci[0]:.2f}, {ci[1]:.2f}] |" in md
     assert "sign-flip" in md and "Wilson" in md
+
+
+def test_each_hazard_is_scored_on_its_own_pixels_against_every_false_alarm():
+    seg = dict(task="segmentation", model="", frames=4, tp=60, fp=20, fn=20, tn=900)
+    results = [
+        {**seg, "map_seed": 1000, "split": "dense", "lava_tp": 30, "lava_fn": 10, "monster_tp": 5, "monster_fn": 5},
+        {**seg, "map_seed": 1001, "split": "sparse", "lava_tp": 0, "lava_fn": 0, "monster_tp": 0, "monster_fn": 0},
+    ]
+    row = aggregate(results, CONFIG)["segmentation"]["dense"]
+    assert row["iou"] == pytest.approx(60 / 100)
+    assert row["iou_lava"] == pytest.approx(30 / (30 + 10 + 20), abs=1e-4) and row["recall_lava"] == 0.75
+    assert row["iou_monster"] == pytest.approx(5 / (5 + 5 + 20), abs=1e-4) and row["lava_pixels"] == 40
+    sparse = aggregate(results, CONFIG)["segmentation"]["sparse"]
+    assert sparse["recall_lava"] is None and sparse["iou_lava"] == 0.0  # no lava seen: recall undefined
+    old = [{k: v for k, v in results[0].items() if not k.startswith(("lava", "monster"))}]
+    assert "iou_lava" not in aggregate(old, CONFIG)["segmentation"]["dense"]  # results from before the split

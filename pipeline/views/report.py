@@ -10,7 +10,9 @@ Keys of the report (all numbers are plain JSON):
   headline damage budget, mean damage, reached at any damage,
   ``success_vs_damage`` (budgets, rates, ``rate_ci95``) and ``failures`` (trials
   per cause, :func:`failure_cause`).
-- ``segmentation[split]``: IoU, precision, recall of the non-navigable class, frames.
+- ``segmentation[split]``: IoU, precision, recall of the non-navigable class, frames; and per hazard
+  (lava, monster) ``iou_<kind>`` (its pixels' hits over hits, misses and every false alarm), ``recall_<kind>``
+  and ``<kind>_pixels``.
 - ``ratios[task][split]``: each affordance agent over its geometric twin
   (``ratios[task + "_vs_depth"]``: over the depth-image geometric agent); the
   headline ratios ``exploration_dense_ratio``, ``exploration_sparse_ratio``
@@ -42,6 +44,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from l2m.sim.world import HAZARDS
 
 from . import stats
 
@@ -269,6 +273,13 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
             "precision": _ratio(tp, tp + fp),
             "recall": _ratio(tp, tp + fn),
         }
+        for kind in HAZARDS:
+            # One hazard against the navigable pixels: its own hits and misses, every false alarm.
+            if all(f"{kind}_tp" in r for r in rs):
+                ktp, kfn = (sum(r[f"{kind}_{k}"] for r in rs) for k in ("tp", "fn"))
+                out[split][f"iou_{kind}"] = _ratio(ktp, ktp + kfn + fp)
+                out[split][f"recall_{kind}"] = _ratio(ktp, ktp + kfn)
+                out[split][f"{kind}_pixels"] = ktp + kfn
     return out
 
 
@@ -386,11 +397,17 @@ def write_markdown(report: dict[str, Any]) -> str:
         lines.append("")
     if report["segmentation"]:
         lines += ["## Segmentation (non-navigable class, P > 0.5, against ground truth)", ""]
-        lines += ["| model | split | maps | frames | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "IoU of one hazard counts its own pixels' hits and misses and every false alarm on navigable pixels.",
+            "",
+            "| model | split | maps | frames | IoU | precision | recall | IoU lava (recall) | IoU monster (recall) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for model, rows in report.get("segmentation_by_model", {"": report["segmentation"]}).items():
             for split, row in rows.items():
+                kinds = " | ".join(f"{_fmt(row.get(f'iou_{k}'), 3)} ({_fmt(row.get(f'recall_{k}'), 3)})" for k in HAZARDS)
                 lines.append(
-                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} |"
+                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} | {kinds} |"
                 )
         lines.append("")
     return "\n".join(lines)
