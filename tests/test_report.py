@@ -162,6 +162,10 @@ def test_report_is_deterministic_and_the_markdown_shows_intervals_and_p_values()
     ci = report["exploration_dense_ratio_ci95"]
     assert f"| `exploration_dense_ratio` | {report['exploration_dense_ratio']:.2f} | [{ci[0]:.2f}, {ci[1]:.2f}] |" in md
     assert "sign-flip" in md and "Wilson" in md
+    p = report["exploration_dense_ratio_p_value"]
+    assert f"[{ci[0]:.2f}, {ci[1]:.2f}] | {'< 0.001' if p < 0.001 else f'{p:.3f}'} |" in md
+    report["exploration_dense_ratio_p_value"] = 0.00006  # the smallest p of 15 maps' exact test: never shown as 0
+    assert "| < 0.001 |" in write_markdown(report)
 
 
 def test_each_hazard_is_scored_on_its_own_pixels_against_every_false_alarm():

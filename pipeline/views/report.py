@@ -310,6 +310,13 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     return report
 
 
+def _p(p: float | None) -> str:
+    """A p-value for the tables: "0.031", or "< 0.001" (a permutation test's p is never 0)."""
+    if p is None:
+        return "n/a"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
 def _fmt(x: Any, digits: int = 2) -> str:
     if x is None:
         return "n/a"
@@ -334,7 +341,8 @@ def _ratio_cell(ratios: dict, split: str, agent: str) -> str:
     if agent not in ratios.get(split, {}):
         return ""
     row = ratios[split]
-    return f"{_fmt(row[agent])} {_ci(row[agent + '_ci95'])}, p = {_fmt(row[agent + '_p_value'], 3)}"
+    p = _p(row[agent + "_p_value"])
+    return f"{_fmt(row[agent])} {_ci(row[agent + '_ci95'])}, p {p if p.startswith('<') else '= ' + p}"
 
 
 def write_markdown(report: dict[str, Any]) -> str:
@@ -354,7 +362,7 @@ def write_markdown(report: dict[str, Any]) -> str:
     lines += ["## Headline", "", "| figure | value | 95% CI | p |", "|---|---|---|---|"]
     for key in HEADLINES:
         if key in report and (report[key] is not None or not key.endswith("_vs_depth")):
-            lines.append(f"| `{key}` | {_fmt(report.get(key))} | {_ci(report.get(key + '_ci95'))} | {_fmt(report.get(key + '_p_value'), 3)} |")
+            lines.append(f"| `{key}` | {_fmt(report.get(key))} | {_ci(report.get(key + '_ci95'))} | {_p(report.get(key + '_p_value'))} |")
     seg = report["segmentation"].get("all")
     if seg:
         lines.append(f"| segmentation IoU (non-navigable) | {_fmt(seg['iou'], 3)} | | |")
