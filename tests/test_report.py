@@ -182,3 +182,14 @@ def test_each_hazard_is_scored_on_its_own_pixels_against_every_false_alarm():
     assert sparse["recall_lava"] is None and sparse["iou_lava"] == 0.0  # no lava seen: recall undefined
     old = [{k: v for k, v in results[0].items() if not k.startswith(("lava", "monster"))}]
     assert "iou_lava" not in aggregate(old, CONFIG)["segmentation"]["dense"]  # results from before the split
+
+
+def test_the_report_is_the_same_bytes_whatever_the_order_of_its_results():
+    # Float sums depend on their order: a resumed evaluation lists its results in another order, and one
+    # curve point of the full protocol's report came out 182.79 once and 182.789 the other time. These
+    # areas make the order visible in the first digit (1e16 + 1 - 1e16 is 0 or 1).
+    import itertools
+
+    results = [explo("frontier", 1001 + 2 * i, v, "dense") for i, v in enumerate([1e16, 1.0, -1e16])]
+    reports = {json.dumps(aggregate([results[i] for i in order], CONFIG)) for order in itertools.permutations(range(3))}
+    assert len(reports) == 1

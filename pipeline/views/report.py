@@ -284,7 +284,10 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
 
 
 def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
-    """The report dict (without model and config) from every unit's result."""
+    """The report dict (without model and config) from every unit's result, in any order."""
+    # One order for the sums: float addition is not associative, and a resumed evaluation lists its results
+    # in another order (a curve point once came out 182.79 and 182.789 for the same episodes).
+    results = sorted(results, key=lambda r: (r["task"], r.get("agent", ""), r.get("model", ""), r["map_seed"], r.get("run", 0)))
     exploration = _exploration(results, config)
     navigation = _navigation(results, config)
     ratios = _ratios(results, config, exploration, navigation)
