@@ -284,7 +284,9 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
 
 
 def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
-    """The report dict (without model and config) from every unit's result, in any order."""
+    """The report dict (without model and config) from every unit's result. Only the order of the models
+    (the first model's segmentation is the headline's) is taken from the order of ``results``."""
+    models = list(dict.fromkeys(r.get("model", "") for r in results if r["task"] == "segmentation"))
     # One order for the sums: float addition is not associative, and a resumed evaluation lists its results
     # in another order (a curve point once came out 182.79 and 182.789 for the same episodes).
     results = sorted(results, key=lambda r: (r["task"], r.get("agent", ""), r.get("model", ""), r["map_seed"], r.get("run", 0)))
@@ -295,7 +297,6 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     for r in results:
         if r["map_seed"] not in maps[r["split"]]:
             maps[r["split"]].append(r["map_seed"])
-    models = list(dict.fromkeys(r.get("model", "") for r in results if r["task"] == "segmentation"))
     explorer, navigator = _first(config.exploration_agents, "frontier+affordance"), _first(config.navigation_agents, "nav+affordance")
     report = {
         "maps": {k: sorted(v) for k, v in maps.items()},
