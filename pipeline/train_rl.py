@@ -35,7 +35,7 @@ from .rl import RLError, require_rl
 from .rl.config import RLEnvConfig, RLTrainConfig
 from .stage import RecipeMismatch, mismatch_message, recipe_of
 
-CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints", "curve.png"
+CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE, TENSORBOARD = "rl_config.json", "train_rl.json", "ppo.zip", "checkpoints", "curve.png", "tb"
 CURVE_TAG = "rollout/ep_rew_mean"  # SB3's mean return of the last RETURN_WINDOW episodes, logged every rollout
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
@@ -121,7 +121,7 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
                 "MultiInputPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
                 learning_rate=config.learning_rate, gamma=config.gamma, gae_lambda=config.gae_lambda,
                 clip_range=config.clip_range, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
-                policy_kwargs={"features_extractor_class": L2MFeatures}, tensorboard_log=str(out / "tb"),
+                policy_kwargs={"features_extractor_class": L2MFeatures}, tensorboard_log=str(out / TENSORBOARD),
                 seed=config.seed, device="cpu", verbose=0,
             )
         model.l2m_env = config.to_json()  # saved with the model: the agent rebuilds the same inputs
@@ -154,7 +154,7 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
     }
     if report["env_steps_per_s"]:
         report["hours_per_2M_samples"] = round(2_000_000 / report["env_steps_per_s"] / 3600, 1)
-    report["curve"] = training_curve(out / "tb")
+    report["curve"] = training_curve(out / TENSORBOARD)
     if report["curve"]["samples"]:
         write_curve_plot(report["curve"], config.task, out / CURVE)
     write_json_atomic(out / REPORT, report)
@@ -162,12 +162,17 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
 
 
 def training_curve(tb_dir: Path) -> dict[str, list]:
-    """``rollout/ep_rew_mean`` against env steps from every TensorBoard run under ``tb_dir`` (a resumed run
-    logs into its own run directory: the curve continues across them; a later value at a step wins)."""
+    """``rollout/ep_rew_mean`` against env steps from every TensorBoard run directory under ``tb_dir``.
+
+    A resumed run adds an event file to the same run directory; TensorBoard drops what the killed run logged
+    past the step the resume restarts from, so the curve continues. Across run directories a later value at
+    a step wins.
+    """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    tb_dir = Path(tb_dir)
     points: dict[int, float] = {}
-    for run in sorted(p for p in Path(tb_dir).iterdir() if p.is_dir()) if Path(tb_dir).is_dir() else []:
+    for run in sorted(p for p in tb_dir.iterdir() if p.is_dir()) if tb_dir.is_dir() else []:
         events = EventAccumulator(str(run), size_guidance={"scalars": 0})  # 0: keep every point
         events.Reload()
         if CURVE_TAG in events.Tags()["scalars"]:
@@ -189,4 +194,3 @@ def write_curve_plot(curve: dict[str, list], task: str, path: Path) -> None:
     ax.plot(curve["samples"], curve["mean_episode_return"])
     ax.set(xlabel="env steps (samples)", ylabel=f"mean return, last {RETURN_WINDOW} episodes", title=f"PPO, {task}")
     save_figure(fig, path)
-

@@ -25,7 +25,7 @@ are kept per cell as a mean, so the reference is finer than the grid. Only hits 
 within the search window plus ``gate_cells`` of a registered surface are matched: a wall seen for the first time has no counterpart
 yet, and would pull the scan along itself toward the part already mapped. (Gating on cells the occupancy map
 has *observed* was not enough: the scanline observes up to 10 m, the reference holds hits up to 6 m, and with
-exact odometry and depth the far ends of oblique walls turned the estimate by ~0.05 degrees a step, 0.34 m off
+exact odometry and depth the far ends of oblique walls turned the estimate by ~0.05 degrees a step, 0.35 m off
 after the 30 m hall of the tests.) Points on monsters simply score low: the field is bounded, so outliers
 cannot drag the pose.
 
