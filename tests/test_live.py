@@ -72,12 +72,15 @@ def test_a_client_watches_and_drives_a_human_episode(tmp_path):
     config = PlayConfig(map=MAP, task="exploration", steps=STEPS)
     result: dict = {}
     with LiveServer("127.0.0.1:0", commands=commands, ground_truth=False) as server:
-        episode = threading.Thread(target=lambda: result.update(play(config, tmp_path, live=server, commands=commands, say=lambda s: None)))
+        # a daemon: should the test fail while the episode waits for a command, pytest still exits
+        episode = threading.Thread(target=lambda: result.update(play(config, tmp_path, live=server, commands=commands, say=lambda s: None)), daemon=True)
         episode.start()
         client = FoxgloveClient(server.port)
         try:
             client.wait_for(lambda: "clientPublish" in client.server_info.get("capabilities", []))
-            client.wait_for(lambda: any(ch["topic"] == T.RGB for ch in client.channels.values()) and len(client.channels) >= 10)
+            # channels are advertised one by one: subscribe once every topic checked below is known
+            watched = {T.RGB, T.DEPTH, T.TF, T.ACTION, replay_log.COSTMAP, replay_log.PATH}
+            client.wait_for(lambda: watched <= {ch["topic"] for ch in client.channels.values()})
             client.subscribe_all()
             # the episode waits for a command and republishes frame 0 and the maps: a late client sees them
             client.wait_for(lambda: {T.RGB, T.DEPTH, replay_log.COSTMAP, replay_log.PATH} <= {t for t, _, _ in client.received})
@@ -97,6 +100,7 @@ def test_a_client_watches_and_drives_a_human_episode(tmp_path):
             assert not episode.is_alive()
             client.pump(0.3)
         finally:
+            commands.quit()  # ends an episode still waiting (a failed test); a no-op after the budget is spent
             client.close()
     played = ["forward", "forward", "left", "right", "forward", "forward"]
     human = result["human"]
