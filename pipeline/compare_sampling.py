@@ -13,8 +13,9 @@ budget is ``S * 100_000`` frames and four models are built from two loops
   (the same walk seeds as the seed round, so its first 20 % are those walks).
 
 Every model is trained with the same TrainConfig, from scratch. Then
-:func:`l2m.pipeline.evaluate.evaluate` runs every affordance agent once per model
-on the test maps into ``DIR/eval`` (report.md, report.json, the plots), with
+:func:`l2m.pipeline.evaluate.evaluate` runs the full navigation protocol and the
+segmentation task on the test maps (``nav+affordance`` once per model, its twin
+``nav`` once; no replays unless asked) into ``DIR/eval`` (report.md, report.json, the plots), with
 ``random-20`` first (the headline ratios are its). Everything resumes: the loops
 and the evaluation skip what is finished.
 """
@@ -44,7 +45,10 @@ class CompareConfig:
     resolution: str = "96x72"  # camera image WxH [px], of the walks and of the evaluation
     seed: int = 0  # base seed of both loops' walks
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))  # every model's training, from scratch
-    eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation of the four models (its resolution is ours)
+    # The paper compares the models on navigation success and segmentation: the geometric twin runs once,
+    # the affordance agent once per model; exploration would double the time and is left to --eval-tasks.
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(
+        tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance"), replays=False))  # its resolution is ours
     workers: int = execution(1)
 
     def __post_init__(self) -> None:
