@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 from l2m.pipeline.evaluate import relative_goal
 from l2m.pipeline.nav.agents import make_agent
 from l2m.pipeline.nav.layers import LayerConfig, mark_bump, mark_damage
@@ -46,11 +45,6 @@ def test_a_barrel_bumped_once_is_never_driven_into_again():
     assert agent.map.bumped.any()  # remembered as lethal in the bumper layer
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="drift is not corrected yet: dead reckoning ends 0.1-0.9 m off after this path, and the scan matcher "
-    "(tests/test_scan_matcher.py) per step did no better, so it is off by default",
-)
 def test_with_odometry_noise_the_agent_stops_within_0_3_m_of_the_goal_after_a_30_m_path():
     # A long hall with staggered wall stubs: the path weaves 28 m along and across it.
     stubs = [(x, 0.0, x + 0.5, 3.5) for x in (5.0, 15.0, 25.0)] + [(x, 2.5, x + 0.5, 6.0) for x in (10.0, 20.0)]

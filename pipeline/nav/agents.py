@@ -33,6 +33,7 @@ from l2m.errors import ConfigError
 from l2m.sim.types import ACTIONS, FORWARD, LEFT, Feedback, Observation
 
 from .frontier import FrontierConfig, FrontierExplorer
+from .heading import HeadingConfig, HeadingFilter
 from .layers import mark_bump, mark_damage
 from .locomotion import LocomotionConfig, PathFollower
 from .mapping import GlobalMap, MapConfig, centre_rows, disk
@@ -73,6 +74,8 @@ class AgentConfig:
     # no nearer the goal than dead reckoning (tests/test_nav_stack.py).
     scan_matching: bool = False  # correct the pose estimate every step with the scan matcher (else dead reckoning)
     scan_matcher: ScanMatcherConfig = field(default_factory=ScanMatcherConfig)  # the matcher's settings
+    heading_from_walls: bool = True  # correct the heading every step with the directions of straight walls
+    heading: HeadingConfig = field(default_factory=HeadingConfig)  # that filter's settings
     replan_every: int = 10  # steps between A* re-plans (the paper's baselines; 1 for nav-replan1)
     goal_tolerance: float = 0.3  # navigation: the agent holds still once its estimate is this close to the goal [m]
     recoveries_per_goal: int = 2  # exploration: stuck recoveries on one goal before it is blacklisted
@@ -114,6 +117,7 @@ class MappingAgent(abc.ABC):
         self.camera = camera
         self.map = GlobalMap(self.config.map, (float(start_odometry[0]), float(start_odometry[1])))
         self.matcher = ScanMatcher(self.config.scan_matcher) if self.config.scan_matching else None
+        self.heading = HeadingFilter(self.config.heading) if self.config.heading_from_walls else None
         self.pose = tuple(float(v) for v in start_odometry)
         self._odometry = self.pose  # the odometry reading the estimate was last advanced from
         self._last_action: int | None = None
@@ -140,7 +144,8 @@ class MappingAgent(abc.ABC):
         return action
 
     def _localise(self, obs: Observation) -> None:
-        """Advance the estimate by the odometry increment since the last step, then scan-match it to the map."""
+        """Advance the estimate by the odometry increment since the last step, correct its heading with the
+        walls' directions, then (if on) scan-match it to the map."""
         ox, oy, oth = self._odometry
         nx, ny, nth = obs.odometry
         c, s = math.cos(oth), math.sin(oth)
@@ -149,6 +154,9 @@ class MappingAgent(abc.ABC):
         c, s = math.cos(th), math.sin(th)
         prediction = (x + fwd * c - left * s, y + fwd * s + left * c, math.remainder(th + nth - oth, math.tau))
         self._odometry = tuple(float(v) for v in obs.odometry)
+        if self.heading is not None:
+            self.heading.predict(abs(math.remainder(nth - oth, math.tau)))
+            prediction = self.heading.correct(obs.depth, self.camera, prediction)
         if self.matcher is not None:
             self.matcher.predict(math.hypot(fwd, left), abs(math.remainder(nth - oth, math.tau)))
             prediction = self.matcher.correct(obs.depth, self.camera, self.map, prediction)
