@@ -79,7 +79,7 @@ def segments(points: np.ndarray, config: HeadingConfig) -> tuple[np.ndarray, np.
         return np.zeros(0), np.zeros(0)
     gaps = np.hypot(*np.diff(points, axis=0).T) > config.break_distance
     bounds = np.concatenate([[0], np.flatnonzero(gaps) + 1, [len(points)]])
-    stack = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b - a >= config.min_points]
+    stack = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
     angles, lengths = [], []
     while stack:
         a, b = stack.pop()
@@ -142,7 +142,9 @@ class HeadingFilter:
         if self.structure is None:  # the first walls seen: their mean direction (on 4x the angle, so modulo 90)
             votes = np.sum(lengths**3 * np.exp(4j * directions))
             self.structure = math.atan2(votes.imag, votes.real) / 4.0
-            self.covariance[1, 1] = math.radians(cfg.segment_deg) ** 2 / np.sum(lengths**3)
+            # Seen through the estimate, the structure carries the heading's error of the moment, plus the fit's.
+            heading = self.covariance[0, 0]
+            self.covariance = np.array([[heading, heading], [heading, heading + math.radians(cfg.segment_deg) ** 2 / np.sum(lengths**3)]])
             return pose
         innovation = wrap_quarter(directions - self.structure)  # heading error - structure error, per segment
         used = np.abs(innovation) <= math.radians(cfg.gate_deg)
