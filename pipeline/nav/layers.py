@@ -6,7 +6,7 @@ layers here, all on the :class:`~l2m.pipeline.nav.mapping.GlobalMap` grid:
 
 - **bumper**: a forward that was stopped while the centre scanline showed the
   way clear hit something below the scanline (a barrel, a ledge). The cells of
-  the body's front arc at contact are marked lethal for good: the thing is
+  the body's front arc at contact, and a barrel-sized disc beyond it, are marked lethal for good: the thing is
   static, and it will not be driven into again. A bump the scanline explains (a
   wall, a monster) is left to the occupancy layer, which forgets monsters.
 - **damage**: cells within ``damage_radius`` of where the body was hurt cost
@@ -42,6 +42,9 @@ class LayerConfig:
 
     body_radius: float = 0.25  # the agent's own footprint [m] (a robot knows its body)
     bump_arc_deg: float = 35.0  # the bumper covers the front arc +- this about the heading [deg]
+    # The arc alone marks where the body touched, and a barrel is wider than that: a second contact on its
+    # flank, or in the gap beside it, was a second bump on the same barrel (tests/test_evaluate.py).
+    bump_size: float = 0.3  # a bump also marks a disc of this radius just ahead: what was hit is taken to be a barrel [m]
     damage_radius: float = 0.35  # cells this close to where damage was taken cost more [m]
     damage_cost: float = 40.0  # extra cost of a cell where damage was just taken
     damage_decay: float = 300.0  # time constant of the damage cost [steps]
@@ -50,7 +53,7 @@ class LayerConfig:
     moving_decay: float = 20.0  # time constant of the moving cost [steps] (a monster walks 0.1 m per step)
 
     def __post_init__(self) -> None:
-        values = (self.body_radius, self.damage_radius, self.damage_decay, self.moving_margin, self.moving_decay)
+        values = (self.body_radius, self.bump_size, self.damage_radius, self.damage_decay, self.moving_margin, self.moving_decay)
         if min(values) <= 0 or self.damage_cost < 0 or self.moving_cost < 0 or not 0 < self.bump_arc_deg <= 90:
             raise ConfigError("invalid LayerConfig: radii, margins and decays must be > 0, costs >= 0, bump_arc_deg in (0, 90]")
 
@@ -64,10 +67,17 @@ def _front_arc(pose: tuple[float, float, float], config: LayerConfig, cell_size:
 
 
 def mark_bump(gmap: "GlobalMap", pose: tuple[float, float, float], config: LayerConfig) -> None:
-    """A forward from ``pose`` (estimated) was stopped by something the scanline did not show: its front arc is lethal."""
+    """A forward from ``pose`` (estimated) was stopped by something the scanline did not show: its front arc
+    and a disc of ``bump_size`` just beyond the arc, where the thing it hit stands, are lethal."""
     cells = gmap.grid.to_cell(_front_arc(pose, config, gmap.grid.cell_size))
     cells = cells[gmap.grid.contains(cells)]
     gmap.bumped[cells[:, 0], cells[:, 1]] = True
+    ahead = config.body_radius + config.bump_size
+    centre = (pose[0] + ahead * math.cos(pose[2]), pose[1] + ahead * math.sin(pose[2]))
+    r0, c0, r1, c1 = gmap.grid.window(centre, config.bump_size)
+    rows, cols = np.mgrid[r0:r1, c0:c1]
+    xy = gmap.grid.to_world(np.stack([rows, cols], axis=-1))
+    gmap.bumped[r0:r1, c0:c1] |= np.hypot(xy[..., 0] - centre[0], xy[..., 1] - centre[1]) <= config.bump_size
     gmap.changed()
 
 
