@@ -36,8 +36,7 @@ def test_a_turned_estimate_is_pulled_back_to_the_walls():
     assert heading.correct(obs.depth, env.camera, info.true_pose) == info.true_pose  # the first walls set the structure
     assert abs(wrap_quarter(heading.structure)) < math.radians(0.5)  # the room's walls are along the axes
     error = math.radians(3.0)
-    heading.covariance[0, 0] = error**2  # the estimate is told it may be a few degrees off ...
-    estimate = (*info.true_pose[:2], info.true_pose[2] + error)  # ... and it is
+    heading.covariance[0, 0] = error**2  # the estimate is told it may be a few degrees off, and it is
     for _ in range(12):  # turning in place: exact odometry keeps the error, only the walls can remove it
         obs, _, info = env.step(LEFT)
         heading.predict(math.radians(15.0))

@@ -154,11 +154,12 @@ class MappingAgent(abc.ABC):
         c, s = math.cos(th), math.sin(th)
         prediction = (x + fwd * c - left * s, y + fwd * s + left * c, math.remainder(th + nth - oth, math.tau))
         self._odometry = tuple(float(v) for v in obs.odometry)
+        turned = abs(math.remainder(nth - oth, math.tau))
         if self.heading is not None:
-            self.heading.predict(abs(math.remainder(nth - oth, math.tau)))
+            self.heading.predict(turned)
             prediction = self.heading.correct(obs.depth, self.camera, prediction)
         if self.matcher is not None:
-            self.matcher.predict(math.hypot(fwd, left), abs(math.remainder(nth - oth, math.tau)))
+            self.matcher.predict(math.hypot(fwd, left), turned)
             prediction = self.matcher.correct(obs.depth, self.camera, self.map, prediction)
             self.matcher.register(obs.depth, self.camera, self.map, prediction)
         self.pose = prediction

@@ -116,12 +116,6 @@ class HeadingFilter:
         self.config = config
         self.structure: float | None = None  # the walls' direction in the map frame, modulo 90 degrees [rad]
         self.covariance = np.zeros((2, 2))  # of the (heading, structure) errors [rad²]; the heading is exact at the start
-        self.last_correction = 0.0  # what the last step moved the heading by [rad]
-
-    @property
-    def variance(self) -> float:
-        """The heading estimate's variance [rad²]."""
-        return float(self.covariance[0, 0])
 
     def predict(self, rotation: float) -> None:
         """Grow the heading variance by one odometry step that turned ``rotation`` [rad]."""
@@ -135,7 +129,6 @@ class HeadingFilter:
     def update(self, angles: np.ndarray, lengths: np.ndarray, pose: tuple[float, float, float]) -> tuple[float, float, float]:
         """:meth:`correct` given the frame's straight segments: directions in the body frame [rad], lengths [m]."""
         cfg = self.config
-        self.last_correction = 0.0
         if angles.size == 0:
             return pose
         directions = angles + pose[2]  # in the map frame, as the estimate sees them
@@ -158,5 +151,4 @@ class HeadingFilter:
         gain = p @ h / (h @ p @ h + noise)
         self.covariance = p - np.outer(gain, h @ p)
         self.structure = float(self.structure - gain[1] * measured)
-        self.last_correction = -float(gain[0]) * measured
-        return (pose[0], pose[1], math.remainder(pose[2] + self.last_correction, math.tau))
+        return (pose[0], pose[1], math.remainder(pose[2] - float(gain[0]) * measured, math.tau))

@@ -73,21 +73,23 @@ def mark_bump(gmap: "GlobalMap", pose: tuple[float, float, float], config: Layer
     cells = cells[gmap.grid.contains(cells)]
     gmap.bumped[cells[:, 0], cells[:, 1]] = True
     ahead = config.body_radius + config.bump_size
-    centre = (pose[0] + ahead * math.cos(pose[2]), pose[1] + ahead * math.sin(pose[2]))
-    r0, c0, r1, c1 = gmap.grid.window(centre, config.bump_size)
+    window, near = _disc(gmap, (pose[0] + ahead * math.cos(pose[2]), pose[1] + ahead * math.sin(pose[2])), config.bump_size)
+    gmap.bumped[window] |= near
+    gmap.changed()
+
+
+def _disc(gmap: "GlobalMap", centre: tuple[float, float], radius: float) -> tuple[tuple[slice, slice], np.ndarray]:
+    """(window, mask) of the cells whose centres lie within ``radius`` [m] of ``centre`` (world xy [m])."""
+    r0, c0, r1, c1 = gmap.grid.window(centre, radius)
     rows, cols = np.mgrid[r0:r1, c0:c1]
     xy = gmap.grid.to_world(np.stack([rows, cols], axis=-1))
-    gmap.bumped[r0:r1, c0:c1] |= np.hypot(xy[..., 0] - centre[0], xy[..., 1] - centre[1]) <= config.bump_size
-    gmap.changed()
+    return (slice(r0, r1), slice(c0, c1)), np.hypot(xy[..., 0] - centre[0], xy[..., 1] - centre[1]) <= radius
 
 
 def mark_damage(gmap: "GlobalMap", pose: tuple[float, float, float], config: LayerConfig) -> None:
     """Damage was taken at ``pose`` (estimated): the cells around it become costly, from now on decaying."""
-    r0, c0, r1, c1 = gmap.grid.window(pose[:2], config.damage_radius)
-    rows, cols = np.mgrid[r0:r1, c0:c1]
-    xy = gmap.grid.to_world(np.stack([rows, cols], axis=-1))
-    near = np.hypot(xy[..., 0] - pose[0], xy[..., 1] - pose[1]) <= config.damage_radius
-    gmap.hurt_step[r0:r1, c0:c1][near] = gmap.step
+    window, near = _disc(gmap, pose[:2], config.damage_radius)
+    gmap.hurt_step[window][near] = gmap.step
     gmap.changed()
 
 
