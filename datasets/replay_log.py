@@ -46,6 +46,7 @@ AFFORDANCE = "/nav/affordance"
 NAV_TOPICS: dict[str, type] = {COSTMAP: Grid, COSTMAP_LOCAL: Grid, PATH: SceneUpdate, GOAL: SceneUpdate, AFFORDANCE: RawImage}
 
 COST_UNKNOWN, COST_OBSTACLE = 0, 255  # the two reserved values of the uint8 cost field
+OVERLAY_SHADES = 8  # P(non-navigable) steps in the affordance overlay (0, 1/8, .., 1)
 _PATH_RGBA = (1.0, 0.1, 0.9, 1.0)
 _GOAL_RGBA = (0.1, 0.9, 0.2, 0.8)
 
@@ -102,8 +103,24 @@ def costmap_bytes(
     return msg.SerializeToString()
 
 
+def path_corners(path_xy: np.ndarray) -> np.ndarray:
+    """(N, 2) -> (M, 2): the path without the points that lie on the segment between their neighbours.
+
+    The same line for a viewer: A* paths run straight across many cells, and the
+    dropped points were 3/4 of a plan's bytes.
+    """
+    p = np.asarray(path_xy, np.float64)
+    if len(p) < 3:
+        return p
+    before, after = p[1:-1] - p[:-2], p[2:] - p[1:-1]
+    turns = np.abs(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]) > 1e-9
+    backs = (before * after).sum(axis=1) <= 0  # a point where the path reverses is a corner too
+    keep = np.concatenate([[True], turns | backs, [True]])
+    return p[keep]
+
+
 def path_bytes(path_xy: np.ndarray | None, t_ns: int) -> bytes:
-    """A SceneUpdate with the plan as a line strip (entity ``path``; empty when there is none)."""
+    """A SceneUpdate with the plan as a line strip through its corners (entity ``path``; empty when there is none)."""
     update = SceneUpdate()
     entity = update.entities.add(frame_id=T.WORLD_FRAME, id="path")
     entity.timestamp.seconds, entity.timestamp.nanos = divmod(t_ns, 10**9)
@@ -111,7 +128,7 @@ def path_bytes(path_xy: np.ndarray | None, t_ns: int) -> bytes:
         line = entity.lines.add(type=0, thickness=0.05)  # LINE_STRIP, metres
         line.pose.orientation.w = 1.0
         line.color.r, line.color.g, line.color.b, line.color.a = _PATH_RGBA
-        for x, y in np.asarray(path_xy, np.float64).tolist():
+        for x, y in path_corners(path_xy).tolist():
             p = line.points.add()
             p.x, p.y, p.z = x, y, 0.03
     return update.SerializeToString()
@@ -134,8 +151,12 @@ def goal_bytes(goal_xy: tuple[float, float] | None, t_ns: int) -> bytes:
 
 
 def affordance_overlay(rgb: np.ndarray, p_nonnav: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8: the camera image blended toward red where P(non-navigable) is high."""
-    a = (0.7 * np.clip(p_nonnav, 0.0, 1.0))[..., None]
+    """(H, W, 3) uint8: the camera image blended toward red where P(non-navigable) is high, in 9 shades.
+
+    Blending a continuous P left every pixel a little different, and the image cost 9x
+    the camera's compressed bytes; eighths of P look the same to a viewer and compress like the camera.
+    """
+    a = (0.7 / OVERLAY_SHADES * np.round(OVERLAY_SHADES * np.clip(p_nonnav, 0.0, 1.0)))[..., None]
     red = np.array([255.0, 0.0, 0.0])
     return (rgb.astype(np.float32) * (1.0 - a) + red * a).astype(np.uint8)
 
@@ -168,7 +189,8 @@ class PlanLogWriter(WalkLogWriter):
 
 
 class ReplayWriter(WalkLogWriter):
-    """A walk log with the /nav/ topics. Call :meth:`write_nav` for a step before its ``write_frame``."""
+    """A walk log with the /nav/ topics. Call :meth:`write_nav` for a step before its ``write_frame``
+    (or ``write_motion``)."""
 
     def __init__(self, path: str | Path, **options) -> None:
         """Same options as :class:`WalkLogWriter`."""
@@ -178,23 +200,25 @@ class ReplayWriter(WalkLogWriter):
     def write_nav(
         self,
         *,
-        path_xy: np.ndarray | None,
-        goal_xy: tuple[float, float] | None,
+        plan: tuple[np.ndarray | None, tuple[float, float] | None] | None,
         costmap: tuple[np.ndarray, np.ndarray, tuple[float, float], float, float] | None = None,
         affordance: tuple[np.ndarray, np.ndarray] | None = None,
         local_window: tuple[int, int, int, int] | None = None,
         full_costmap: bool = True,
     ) -> None:
-        """Log the planner's state at the next frame's time.
+        """Log the planner's state at the next tick's time (a frame's or a motion tick's).
 
+        plan: (path xy or None, goal xy or None) for ``/nav/path`` and ``/nav/goal``, or None when
+        neither changed since they were last logged (a Foxglove seek shows the latest message of a topic)
         costmap: (cost, known, origin, cell_size, max_cost) as :func:`costmap_bytes` takes them, or None
         affordance: (rgb, P(non-navigable)) of the frame, or None
         local_window: (row0, col0, row1, col1) of ``costmap`` to log on ``/nav/costmap_local``, or None
         full_costmap: whether to log the whole (observed) ``costmap`` on ``/nav/costmap`` too
         """
         t = self.log_time_ns
-        self._add(PATH, t, path_bytes(path_xy, t))
-        self._add(GOAL, t, goal_bytes(goal_xy, t))
+        if plan is not None:
+            self._add(PATH, t, path_bytes(plan[0], t))
+            self._add(GOAL, t, goal_bytes(plan[1], t))
         if costmap is not None and local_window is not None:
             self._add(COSTMAP_LOCAL, t, costmap_bytes(*costmap, t_ns=t, window=local_window))
         if costmap is not None and full_costmap:

@@ -38,6 +38,7 @@ from .mcap.writer import ChunkedMcapWriter
 METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version
 COUNTS_NAME = "l2m.counts"  # written at finish: walks, frames, and event counts
 LIBRARY = f"l2m/{l2m.__version__}"
+FRAME_TOPICS = (T.RGB, T.DEPTH, T.ODOMETRY, T.FEEDBACK)  # a tick with all of these is a frame; with none, a motion tick
 
 
 def walk_id(map_seed: int, walk_index: int) -> str:
@@ -240,6 +241,22 @@ class WalkLogWriter:
             self._writer.flush()
             self._unflushed = 0
 
+    def write_motion(self, obs: Observation, info: StepInfo) -> None:
+        """Log a step that is not a frame: only the poses (``/tf``) and the monsters, at the next tick.
+
+        A replay logs every k-th step as a frame and the steps between this way:
+        the 3D view moves at the simulation's rate for a few per cent of a frame's
+        bytes (the noisy depth image dominates those). :func:`read_walks` passes over such ticks.
+        """
+        if self._walk_id is None:
+            raise RuntimeError("write_motion before begin_walk")
+        if self._frame_step is not None:
+            raise RuntimeError("write_motion inside a begun frame")
+        t = self.log_time_ns
+        self._add(T.TF, t, self._encoder.transforms(obs.odometry, info.true_pose, t))
+        self._add(T.MONSTERS, t, self._encoder.monsters(info.monsters, t))
+        self._tick += 1
+
     def finish(self) -> None:
         """Write the counts, the summary and the footer, and close the file."""
         if self._finished:
@@ -300,7 +317,9 @@ class _WalkAssembler:
                     raise LogError(f"{where}: {T.TF} lacks the agent -> camera transform")
                 camera, K = _camera_from_calibration(self.calibration, mount[2], where)
                 self.walk = Walk(ev["walk_id"], self.map_seed, int(ev["walk_index"]), camera, K, [], [], self.path.name)
-        missing = [t for t in (T.RGB, T.DEPTH, T.ODOMETRY, T.FEEDBACK) if t not in msgs]
+        missing = [t for t in FRAME_TOPICS if t not in msgs]
+        if len(missing) == len(FRAME_TOPICS) and not events:
+            return done  # a motion tick (see WalkLogWriter.write_motion): poses between frames, no frame
         if self.ground_truth:
             missing += [t for t in (T.NAVIGABILITY, T.TF) if t not in msgs]
         if missing:

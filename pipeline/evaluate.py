@@ -112,7 +112,7 @@ class EvalConfig:
     resolution: str = "96x72"  # camera image size
     monsters: bool = True  # dynamic hazards on
     replays: bool = True  # write one MCAP replay per episode
-    replay_every: int = 1  # log every k-th step to the replay (k > 1 keeps long runs small)
+    replay_every: int = 10  # a camera frame every k-th step of the replay; the poses, monsters, plan and local cost map every step
     costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
     costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
@@ -471,10 +471,12 @@ def _episode(unit: Unit, live=None) -> dict[str, Any]:
 
 
 class EpisodeRecorder:
-    """Feeds one episode's replay: a frame every ``replay_every`` steps, the /nav/ topics with each,
-    the cost map in a ``costmap_window`` around the agent with each, the whole cost map at the first frame,
-    at a re-plan at most every ``costmap_every`` steps (agents that never plan: every ``costmap_every``)
-    and at the end, the events in between.
+    """Feeds one episode's replay, one tick a step: a frame (the sensors, the action) every ``replay_every``
+    steps and a motion tick (the poses and the monsters) at the steps between; the plan whenever it
+    changes; the cost map in a ``costmap_window`` around the agent at every tick; the whole cost map
+    at the first frame, at a re-plan at most every ``costmap_every`` steps (agents that never plan:
+    every ``costmap_every``) and at the end; the affordance overlay with each frame; the events at
+    the frame after them.
 
     A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
     (the action); teleop shows the begun frame while the person decides.
@@ -487,12 +489,16 @@ class EpisodeRecorder:
         self._pending: list[WalkEvent] = []
         self._last_costmap = -(10**9)
         self._last_plan: object = object()  # no plan seen yet: the first frame carries the whole map
+        self._logged_plan: tuple[object, object] = (object(), None)  # (path, goal) last on /nav/path and /nav/goal
         self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
         if step % self.config.replay_every == 0:
             self.begin(step, obs, feedback, info, agent)
             self.end(action)
+        else:
+            self._nav(step, obs, agent, overlay=False)
+            self.writer.write_motion(obs, info)
 
     def events(self, step: int, feedback) -> None:
         if feedback.damage > 0:
@@ -501,12 +507,17 @@ class EpisodeRecorder:
             self._pending.append(WalkEvent(step, "bump"))
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
-        """The last frame (cost map included), with the walk's end event ``kind``."""
-        self._last_costmap, self._last_plan = -(10**9), object()
+        """The last frame (cost map and plan included), with the walk's end event ``kind``."""
+        self._last_costmap, self._last_plan, self._logged_plan = -(10**9), object(), (object(), None)
         self.begin(step, obs, feedback, info, agent)
         self.end(None, kind)
 
     def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
+        self._nav(step, obs, agent, overlay=True)
+        self.writer.begin_frame(step, obs, feedback, info)
+        self._step = step
+
+    def _nav(self, step: int, obs, agent: MappingAgent, overlay: bool) -> None:
         grid = agent.map.grid
         max_cost = 1.0 + self.config.agent.map.hazard_cost
         costmap = (agent.cost_map, agent.map.known | agent.map.hazard_known, grid.origin, grid.cell_size, max_cost)
@@ -515,13 +526,12 @@ class EpisodeRecorder:
         full = replanned and step - self._last_costmap >= self.config.costmap_every
         if full:
             self._last_costmap, self._last_plan = step, agent.path
+        plan = None
+        if agent.path is not self._logged_plan[0] or agent.goal != self._logged_plan[1]:
+            plan = self._logged_plan = (agent.path, agent.goal)
         window = grid.window(agent.pose[:2], self.config.costmap_window / 2.0)
-        affordance = None if agent.affordance_map is None else (obs.rgb, agent.affordance_map)
-        self.writer.write_nav(
-            path_xy=agent.path, goal_xy=agent.goal, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full
-        )
-        self.writer.begin_frame(step, obs, feedback, info)
-        self._step = step
+        affordance = None if agent.affordance_map is None or not overlay else (obs.rgb, agent.affordance_map)
+        self.writer.write_nav(plan=plan, costmap=costmap, affordance=affordance, local_window=window, full_costmap=full)
 
     def end(self, action: int | None, end_kind: str | None = None) -> None:
         """End the begun frame with ``action`` (None: the walk's last frame, with the event ``end_kind``)."""

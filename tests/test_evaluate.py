@@ -14,6 +14,8 @@ from l2m.datasets import replay_log as nav_topics
 from l2m.models.inference import CHECKPOINT_FORMAT
 from l2m.models.unet import build_model
 from l2m.datasets.manifest import sha256_file
+from l2m.datasets.topics import STEP_NS
+from l2m.datasets.walk_log import read_walks
 from l2m.errors import ConfigError
 from l2m.pipeline.evaluate import EvalConfig, EvaluateError, evaluate, hazard_pixels, parse_models, relative_goal
 from l2m.pipeline.stage import RecipeMismatch
@@ -112,8 +114,13 @@ def test_tiny_evaluation_writes_report_plots_replays_and_resumes(tmp_path, tiny_
     with open(replay, "rb") as f:
         summary = make_reader(f).get_summary()
     counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
-    assert counts[nav_topics.AFFORDANCE] == 26 and counts[nav_topics.PATH] == 26  # 25 steps + the final frame
-    assert counts[nav_topics.COSTMAP] == 6 and counts["/camera/rgb"] == 26
+    # A frame at steps 0, 10, 20 and the last (25); the poses and the local cost map at every step.
+    assert counts["/camera/rgb"] == counts["/camera/depth"] == counts[nav_topics.AFFORDANCE] == 4
+    assert counts["/tf"] == counts[nav_topics.COSTMAP_LOCAL] == counts["/gt/monsters"] == 26
+    assert 2 <= counts[nav_topics.PATH] <= 26 and counts[nav_topics.COSTMAP] == 6
+    (walk,) = read_walks(replay)
+    assert [f.step for f in walk.frames] == [0, 10, 20, 25]
+    assert [(f.log_time_ns - walk.frames[0].log_time_ns) // STEP_NS for f in walk.frames] == [0, 10, 20, 25]  # log time is sim time
     geometric = tmp_path / "replays" / "exploration" / "frontier" / "m1000-r00.mcap"
     with open(geometric, "rb") as f:
         summary = make_reader(f).get_summary()

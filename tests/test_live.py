@@ -219,7 +219,7 @@ def test_evaluate_streams_an_agent_episode_with_ground_truth(tmp_path):
             client.subscribe_all()
             client.pump(0.3)
             result = run_unit(Unit("exploration", MAP, agent="frontier", out_dir=str(tmp_path), config=config), live=server)
-            client.wait_for(lambda: sum(t == T.RGB for t, _, _ in client.received) >= result["steps"] + 1)
+            client.wait_for(lambda: sum(t == T.TF for t, _, _ in client.received) >= result["steps"] + 1)  # a tick a step
             client.pump(0.2)
         finally:
             client.close()

@@ -37,8 +37,7 @@ def test_nav_messages_round_trip_and_the_walk_still_reads(tmp_path):
         for k in range(3):
             obs, info = frame(k)
             log.write_nav(
-                path_xy=np.array([[1.0, 2.0], [3.0, 2.5], [5.0, 2.0]]),
-                goal_xy=(5.0, 2.0),
+                plan=(np.array([[1.0, 2.0], [3.0, 2.5], [5.0, 2.0]]), (5.0, 2.0)) if k != 1 else None,  # unchanged at k = 1
                 costmap=(cost, known, (-1.0, -2.0), 0.25, 41.0),
                 affordance=(obs.rgb, np.full((24, 32), 0.5, np.float32)),
                 local_window=(4, 8, 8, 14),  # every step, a 4 x 6 cell window
@@ -52,7 +51,7 @@ def test_nav_messages_round_trip_and_the_walk_still_reads(tmp_path):
         for schema, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=list(N.NAV_TOPICS)):
             assert type(msg).DESCRIPTOR.full_name == schema.name
             seen.setdefault(channel.topic, []).append(msg)
-    assert {t: len(v) for t, v in seen.items()} == {N.COSTMAP: 1, N.COSTMAP_LOCAL: 3, N.PATH: 3, N.GOAL: 3, N.AFFORDANCE: 3}
+    assert {t: len(v) for t, v in seen.items()} == {N.COSTMAP: 1, N.COSTMAP_LOCAL: 3, N.PATH: 2, N.GOAL: 2, N.AFFORDANCE: 3}
     local = seen[N.COSTMAP_LOCAL][0]
     window = np.frombuffer(local.data, np.uint8).reshape(-1, local.column_count)
     assert window.shape == (4, 6) and (local.pose.position.x, local.pose.position.y) == (-1.0 + 8 * 0.25, -2.0 + 4 * 0.25)
@@ -79,3 +78,11 @@ def test_replay_layout_shows_the_nav_topics_and_nothing_unknown():
         return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
 
     assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+
+
+def test_the_logged_plan_keeps_its_corners_and_drops_points_in_between():
+    path = np.array([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0], [0.5, 0.25], [0.5, 0.5], [0.75, 0.75], [1.0, 1.0], [0.75, 1.0]])
+    assert N.path_corners(path).tolist() == [[0.0, 0.0], [0.5, 0.0], [0.5, 0.5], [1.0, 1.0], [0.75, 1.0]]
+    there_and_back = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0]])
+    assert N.path_corners(there_and_back).tolist() == there_and_back.tolist()  # the reversal is a corner
+    assert N.path_corners(path[:2]).tolist() == path[:2].tolist()

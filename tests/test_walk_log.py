@@ -87,6 +87,28 @@ def test_round_trip_frames_events_and_camera(tmp_path):
         assert np.diff([f.log_time_ns for f in walk.frames]).tolist() == [T.STEP_NS] * (len(frames) - 1)
 
 
+def test_motion_ticks_between_frames_are_passed_over(tmp_path):
+    path = tmp_path / "log.mcap"
+    rng = np.random.default_rng(1)
+    with WalkLogWriter(path, camera=CAMERA, map_seed=7, config={}, flush_every=2) as log:
+        log.begin_walk(0)
+        for step in range(7):
+            obs, info, fb = synthetic_frame(rng, step)
+            if step % 3 == 0 or step == 6:
+                log.write_frame(step, obs, fb, info, None if step == 6 else 0, [WalkEvent(step, "timeout")] if step == 6 else [])
+            else:
+                log.write_motion(obs, info)
+        with pytest.raises(RuntimeError, match="before begin_walk"):
+            log.write_motion(obs, info)
+    (walk,) = read_walks(path, ground_truth=True)
+    assert [f.step for f in walk.frames] == [0, 3, 6]
+    assert [(f.log_time_ns - walk.frames[0].log_time_ns) // T.STEP_NS for f in walk.frames] == [0, 3, 6]
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts[T.TF] == counts[T.MONSTERS] == 7 and counts[T.RGB] == counts[T.ODOMETRY] == 3
+
+
 def test_ground_truth_only_on_request(tmp_path):
     path = tmp_path / "log.mcap"
     written = write_log(path, walks=((3, 5),))
