@@ -165,13 +165,19 @@ class MappingAgent(abc.ABC):
         self.pose = prediction
 
     def _feel(self, obs: Observation, feedback: Feedback | None) -> None:
-        """The event layers: a forward stopped with the way ahead looking clear, or damage, marks the map."""
+        """The event layers: a forward stopped with the way ahead looking clear, or damage, marks the map.
+
+        A stop that hurt is not a bump into something static: lava does not stop a body, so it was a
+        monster, pressing on the body's flank, outside the camera's view. Marked lethal for good, such
+        stops walled an agent in where a monster had pinned it.
+        """
         if feedback is None:
             return
         layers = self.config.map.layers
-        if feedback.bump and self._last_action == FORWARD and self._clearance(obs) > self.config.bump_clearance:
+        hurt = feedback.damage > 0
+        if feedback.bump and not hurt and self._last_action == FORWARD and self._clearance(obs) > self.config.bump_clearance:
             mark_bump(self.map, self.pose, layers)
-        if feedback.damage > 0:
+        if hurt:
             mark_damage(self.map, self.pose, layers)
 
     def _clearance(self, obs: Observation) -> float:
