@@ -61,6 +61,7 @@ def test_with_odometry_noise_the_agent_stops_within_0_3_m_of_the_goal_after_a_30
 def test_bumper_marks_are_lethal_and_damage_costs_fade():
     layers = LayerConfig(damage_decay=10.0)
     gmap = GlobalMap(MapConfig(size_cells=64, layers=layers), (4.0, 4.0))
+    gmap.known[:, :] = True  # seen floor, cost 1
     mark_bump(gmap, (4.0, 4.0, 0.0), layers)
     cost = gmap.cost_map()
     ahead = tuple(gmap.grid.to_cell(np.array([4.0 + layers.body_radius + 0.06, 4.0])))
@@ -92,6 +93,45 @@ def test_something_that_moves_gets_a_wider_margin_than_a_wall():
     gmap2.occupancy[:, 47:50] = 1.0
     gmap2.update(EgoMap(0, 0, ~ego_cells, ego_cells, None))
     assert (gmap2.moving_step < 0).all()
+
+
+def test_a_thing_seen_moving_is_forgotten_once_out_of_sight_and_a_wall_in_view_is_not():
+    from l2m.pipeline.nav.mapping import EgoMap
+
+    layers = MapConfig().layers
+    gmap = GlobalMap(MapConfig(size_cells=96), (6.0, 6.0))
+    gmap.known[:, :] = True  # all seen free
+    seen = np.zeros((96, 96), bool)
+    seen[48, 50] = seen[48, 44] = True  # two obstacles appear near the agent (the window's centre) ...
+    far = np.zeros((96, 96), bool)
+    far[48, 48 + int(layers.moving_range / 0.125) + 4] = True  # ... and one beyond moving_range
+    gmap.update(EgoMap(0, 0, ~(seen | far), seen | far, None))
+    assert gmap.moving_step[48, 50] == gmap.moving_step[48, 44] == 0 and gmap.moving_step[far] < 0
+    # From now on the camera sees only (48, 44): the thing at (48, 50) is out of sight.
+    still = np.zeros((96, 96), bool)
+    still[48, 44] = True
+    for _ in range(layers.moving_forget + 10):
+        gmap.update(EgoMap(0, 0, np.zeros((96, 96), bool), still, None))
+    cost = gmap.cost_map()
+    assert np.isfinite(cost[48, 50]) and gmap.moving_step[48, 50] < 0  # walked off: floor again
+    assert np.isinf(cost[48, 44])  # seen all along: kept
+    assert np.isinf(cost[far])  # never taken for a moving thing: a wall, kept
+
+
+def test_a_stop_that_hurt_is_not_remembered_as_a_static_obstacle():
+    world = build_room(10, 5, start=(1.0, 2.5, 0.0), goal=(9.0, 2.5))
+    env = Env(world, ENV)
+    for damage, marked in ((4.0, False), (0.0, True)):
+        agent = make_agent("nav")
+        obs, _ = env.reset(seed=0)
+        agent.reset(env.camera, obs.odometry, relative_goal(world.start, world.nav_goal))
+        action, feedback = agent.act(obs, None), Feedback(0.0, False, 100.0)
+        while action != FORWARD:  # the goal is straight ahead, the way clear: it turns onto its path, then drives
+            obs, feedback, _ = env.step(action)
+            action = agent.act(obs, feedback)
+        agent.act(obs, Feedback(damage=damage, bump=True, health=feedback.health - damage))
+        # A hurt stop was a monster on the body's flank (lava does not stop a body); an unhurt one, a barrel.
+        assert agent.map.bumped.any() == marked
 
 
 def test_a_blocked_goal_is_approached_as_close_as_the_map_allows():

@@ -16,7 +16,10 @@ layers here, all on the :class:`~l2m.pipeline.nav.mapping.GlobalMap` grid:
   any mapped obstacle, is something that moves. Cells within ``moving_margin``
   of it cost up to ``moving_cost`` extra, decaying with ``moving_decay``: the
   planner keeps a wider berth than the body's inflation alone, which would put
-  the agent exactly at contact distance of a monster.
+  the agent exactly at contact distance of a monster. An obstacle that appeared
+  this way and has not been seen for ``moving_forget`` steps is forgotten (the
+  cell is floor again): the thing has walked off, and a monster mapped in a 1 m
+  corridor otherwise sealed it, with the goal behind it, until the agent looked again.
 
 Everything is vectorised over the layer's bounding box; the layers never read
 ground truth, only the agent's pose estimate, feedback and observations.
@@ -51,9 +54,11 @@ class LayerConfig:
     moving_margin: float = 0.8  # cells this close to something seen moving cost more [m]
     moving_cost: float = 30.0  # extra cost right at something just seen moving, falling linearly to 0 at the margin
     moving_decay: float = 20.0  # time constant of the moving cost [steps] (a monster walks 0.1 m per step)
+    moving_range: float = 4.0  # only obstacles this close to the agent are taken for moving things [m] (monsters chase within 5 m)
+    moving_forget: int = 50  # an obstacle that appeared on free floor is forgotten this long after it was last seen [steps]
 
     def __post_init__(self) -> None:
-        values = (self.body_radius, self.bump_size, self.damage_radius, self.damage_decay, self.moving_margin, self.moving_decay)
+        values = (self.body_radius, self.bump_size, self.damage_radius, self.damage_decay, self.moving_margin, self.moving_decay, self.moving_range, self.moving_forget)
         if min(values) <= 0 or self.damage_cost < 0 or self.moving_cost < 0 or not 0 < self.bump_arc_deg <= 90:
             raise ConfigError("invalid LayerConfig: radii, margins and decays must be > 0, costs >= 0, bump_arc_deg in (0, 90]")
 
@@ -100,9 +105,25 @@ def mark_moving(gmap: "GlobalMap", ego: "EgoMap") -> None:
     appeared = ego.obstacle & was_free
     if not appeared.any():
         return
+    # Only near the agent (the ego window is centred on it): far readings scatter off walls by depth noise and
+    # pose error, and 93 % of the marks beyond were walls (82 % of those 6-10 m away), which forget_moving would erase.
+    h, w = appeared.shape
+    rows, cols = np.ogrid[:h, :w]
+    reach = gmap.config.layers.moving_range / gmap.grid.cell_size
+    appeared &= (rows - h // 2) ** 2 + (cols - w // 2) ** 2 <= reach * reach
     static = gmap.known[win] & (gmap.occupancy[win] >= gmap.config.obstacle_threshold)
     near_static = cv2.dilate(static.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     gmap.moving_step[win][appeared & ~near_static] = gmap.step
+
+
+def forget_moving(gmap: "GlobalMap") -> None:
+    """Obstacles that appeared on free floor (see :func:`mark_moving`) and were last seen ``moving_forget`` steps
+    ago or more are floor again, and no longer marked as moving."""
+    stale = (gmap.moving_step > -1e8) & (gmap.obstacle_step <= gmap.step - gmap.config.layers.moving_forget)
+    if stale.any():
+        gmap.occupancy[stale] = 0.0
+        gmap.moving_step[stale] = -1e9
+        gmap.changed()
 
 
 def _decayed(steps: np.ndarray, now: int, decay: float, pad: int) -> tuple[tuple[slice, slice], np.ndarray] | None:

@@ -35,7 +35,10 @@ import numpy as np
 from l2m.sim.camera import PinholeCamera, camera_to_world, world_to_camera
 from l2m.errors import ConfigError
 
-from .layers import LayerConfig, add_layers, mark_moving
+from .layers import LayerConfig, add_layers, forget_moving, mark_moving
+
+
+FORGET_EVERY = 10  # steps between passes of forget_moving over the whole map (a pass costs ~1 ms)
 
 
 @dataclass(frozen=True)
@@ -58,7 +61,9 @@ class MapConfig:
     # on seen floor made unknown space (cost 1) cheaper than floor seen safe, and the agent wandered into it.
     hazard_threshold: float = 0.5  # P(non-navigable) from which hazard cost starts, rising to hazard_cost at P = 1
     hazard_margin: float = 0.25  # hazard cost is spread this far around each cell [m] (the body's extent)
-    unknown_cost: float = 1.0  # cost of an unobserved cell: optimistic, so paths may cross unknown space
+    # Unknown space is a guess: at the cost of seen floor, a route through it beat any route past a known hazard,
+    # and the agent spent its steps on detours that were walled (maps 1004, 1006: 3 successes of 10 -> 9).
+    unknown_cost: float = 2.0  # cost of an unobserved cell: paths may cross unknown space, at twice the price of seen floor
     layers: LayerConfig = field(default_factory=LayerConfig)  # bumper, damage and moving-thing layers
 
     def __post_init__(self) -> None:
@@ -388,6 +393,7 @@ class GlobalMap:
         "bumped": False,  # the body was stopped here by something the sensors did not show: lethal
         "hurt_step": np.float32(-1e9),  # the last step damage was taken here
         "moving_step": np.float32(-1e9),  # the last step something that moves was seen here
+        "obstacle_step": np.float32(-1e9),  # the last step the scanline saw an obstacle here
         "visited": False,  # the body's trail, marked by whoever tracks it (the RL policy's input)
     }
 
@@ -431,8 +437,11 @@ class GlobalMap:
         _blend(self.occupancy[win], self.known[win], ego.obstacle.astype(np.float32), ego.free | ego.obstacle, rate)
         if ego.hazard is not None:
             _blend(self.hazard[win], self.hazard_known[win], ego.hazard, ~np.isnan(ego.hazard), rate)
+        self.obstacle_step[win][ego.obstacle] = self.step
         self.step += 1
         self._cost = None
+        if self.step % FORGET_EVERY == 0:
+            forget_moving(self)
 
     def integrate(
         self,
