@@ -58,7 +58,8 @@ MAP = 1000
 
 def bench_live(steps: int, repeats: int = 3) -> dict:
     config = EvalConfig(
-        maps=str(MAP), tasks=("exploration",), runs=1, exploration_steps=steps, exploration_agents=("frontier",), exploration_max_damage=math.inf
+        maps=str(MAP), tasks=("exploration",), runs=1, exploration_steps=steps, exploration_agents=("frontier",), exploration_max_damage=math.inf,
+        replay_every=1,  # every step a whole frame: the heaviest stream a user can ask for
     )  # runs its full length whatever the damage
     plain_s, live_s, plain_cpu, live_cpu, received = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp, LiveServer("127.0.0.1:0") as server:

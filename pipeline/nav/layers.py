@@ -99,7 +99,8 @@ def mark_damage(gmap: "GlobalMap", pose: tuple[float, float, float], config: Lay
 
 
 def mark_moving(gmap: "GlobalMap", ego: "EgoMap") -> None:
-    """Before ``ego`` is blended in: its obstacles on cells seen free, away from mapped obstacles, are moving things."""
+    """Before ``ego`` is blended in: its obstacles on cells seen free, away from mapped obstacles and within
+    ``moving_range`` of the agent, are moving things."""
     win = ego.window
     was_free = gmap.known[win] & (gmap.occupancy[win] < 0.1)
     appeared = ego.obstacle & was_free

@@ -38,7 +38,7 @@ from l2m.errors import ConfigError
 from .layers import LayerConfig, add_layers, forget_moving, mark_moving
 
 
-FORGET_EVERY = 10  # steps between passes of forget_moving over the whole map (a pass costs ~1 ms)
+FORGET_EVERY = 10  # steps between passes of forget_moving over the whole map (0.5 ms a pass at 768² cells)
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ class MapConfig:
     hazard_threshold: float = 0.5  # P(non-navigable) from which hazard cost starts, rising to hazard_cost at P = 1
     hazard_margin: float = 0.25  # hazard cost is spread this far around each cell [m] (the body's extent)
     # Unknown space is a guess: at the cost of seen floor, a route through it beat any route past a known hazard,
-    # and the agent spent its steps on detours that were walled (maps 1004, 1006: 3 successes of 10 -> 9).
+    # and the agent spent its steps on detours that were walled (nav+affordance on maps 1004, 1006: 2 successes of 10 -> 9).
     unknown_cost: float = 2.0  # cost of an unobserved cell: paths may cross unknown space, at twice the price of seen floor
     layers: LayerConfig = field(default_factory=LayerConfig)  # bumper, damage and moving-thing layers
 
