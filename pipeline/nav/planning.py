@@ -60,13 +60,30 @@ class Plan:
     waypoints: np.ndarray
 
 
+# The weights A* gets are multiples of 1/8. pyastar2d rebuilds a path by following each cell's parent for
+# as many steps as the goal's queue entry recorded; a float32 sum rounded one way on one route and the other
+# way on another re-opened an expanded cell, the two disagreed, and the walk ran past the start into
+# uninitialised memory: a path starting at cell (0, 0) (2 of 1,479 plans on maps 1010 and 1011), or a segfault
+# that broke evaluate's process pool. Eighths add exactly in float32 up to 2^21, far above any path's cost.
+WEIGHT_STEPS = 8  # A* weights are rounded to 1 / WEIGHT_STEPS
+
+
+def exact_weights(weights: np.ndarray) -> np.ndarray:
+    """In place on float32 ``weights`` (>= 1 or inf): round to multiples of 1 / WEIGHT_STEPS; returns them."""
+    np.multiply(weights, WEIGHT_STEPS, out=weights)
+    np.rint(weights, out=weights)
+    weights /= WEIGHT_STEPS
+    return weights
+
+
 def inflate(cost: np.ndarray, cell_size: float, config: PlannerConfig) -> np.ndarray:
-    """Inflate the ``inf`` cells of a cost map: a new float32 map, impassable near obstacles, dearer around them."""
+    """Inflate the ``inf`` cells of a cost map: a new float32 map, impassable near obstacles, dearer around them,
+    in the exact steps of :func:`exact_weights`."""
     obstacle = np.isinf(cost)
     out = cost.astype(np.float32, copy=True)
     rows = np.flatnonzero(obstacle.any(axis=1))
     if rows.size == 0:
-        return out
+        return exact_weights(out)
     cols = np.flatnonzero(obstacle.any(axis=0))
     inflation = config.inflation_radius / cell_size
     clearance = config.clearance_radius / cell_size
@@ -84,7 +101,7 @@ def inflate(cost: np.ndarray, cell_size: float, config: PlannerConfig) -> np.nda
         ramp = np.clip((clearance - dist) / (clearance - inflation), 0.0, 1.0)
         local += (config.clearance_cost * ramp).astype(np.float32)
     local[dist <= inflation] = np.inf
-    return out
+    return exact_weights(out)
 
 
 def _open_around(
