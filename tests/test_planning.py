@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from l2m.pipeline.nav.frontier import FrontierConfig, FrontierExplorer, find_frontiers
@@ -72,6 +74,22 @@ def test_inflation_keeps_paths_off_obstacles_but_never_seals_in_the_start():
     narrow[:, 30] = np.inf
     narrow[29:31, 30] = 1.0
     assert plan_path(narrow, (10, 10), (50, 50), CELL, config) is None
+
+
+def test_a_plan_starts_at_its_start_where_float_sums_tie():
+    # Inflated weights from an evaluation on map 1010: given them as float32 sums rounded them, pyastar2d
+    # re-opened an expanded cell and rebuilt the path past its start (its first point came out as cell (0, 0)).
+    data = np.load(Path(__file__).parent / "data" / "astar_rounding_tie.npz")
+    weights, start, goal = data["weights"], tuple(int(v) for v in data["start"]), tuple(int(v) for v in data["goal"])
+    finite = np.isfinite(weights)
+    assert (weights[finite] * 8 != np.rint(weights[finite] * 8)).any()  # not in eighths
+    exact = inflate(weights, 0.125, PlannerConfig(inflation_radius=0.0, clearance_radius=0.0))  # rounding only
+    assert (np.isfinite(exact) == finite).all() and (exact[finite] * 8 == np.rint(exact[finite] * 8)).all()
+    assert np.abs(exact[finite] - weights[finite]).max() <= 1 / 16
+    plan = plan_path(weights, start, goal, 0.125, PlannerConfig(inflation_radius=0.0, clearance_radius=0.0), exact)
+    cells = plan.cells
+    assert tuple(cells[0]) == start and tuple(cells[-1]) == goal
+    assert np.abs(np.diff(cells, axis=0)).max() == 1  # one neighbour at a time, all the way
 
 
 def test_smoothing_straightens_zigzags_without_cutting_obstacles():
