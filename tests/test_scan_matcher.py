@@ -27,7 +27,7 @@ def mapped_room(noise: float = 0.02):
     matcher = ScanMatcher()
     for _ in range(24):  # a full turn
         gmap.integrate(obs.depth, info.true_pose, env.camera)
-        matcher.register(obs.depth, env.camera, gmap, info.true_pose)
+        matcher.register(matcher.scan(obs.depth, env.camera), gmap, info.true_pose)
         obs, _, info = env.step(LEFT)
     return env, gmap, obs, info
 
@@ -40,20 +40,21 @@ def test_a_1_m_5_degree_error_comes_back_under_0_2_m_and_1_degree(error):
     # A relocalisation window (the per-step default is small): +-1.25 m, +-8 degrees; the full correction.
     wide = ScanMatcher(ScanMatcherConfig(search_xy=1.25, coarse_xy=0.125, search_theta_deg=8.0, coarse_theta_deg=1.0,
                                          fine_xy=0.03125, fine_theta_deg=0.25, prior_weight=0.0), variance=(1.0, 0.1))  # fmt: skip
-    pose = wide.correct(obs.depth, env.camera, gmap, guess)
+    pose = wide.correct(wide.scan(obs.depth, env.camera), gmap, guess)
     polish = ScanMatcher(variance=(0.1, 0.01))  # the per-step window, three steps of standing still
     for _ in range(3):
-        pose = polish.correct(obs.depth, env.camera, gmap, pose)
+        pose = polish.correct(polish.scan(obs.depth, env.camera), gmap, pose)
     assert math.hypot(pose[0] - x, pose[1] - y) < 0.2
     assert abs(math.degrees(math.remainder(pose[2] - th, math.tau))) < 1.0
 
 
 def test_a_good_estimate_stays_put_and_an_empty_map_changes_nothing():
     env, gmap, obs, info = mapped_room()
-    pose = ScanMatcher().correct(obs.depth, env.camera, gmap, info.true_pose)
+    matcher = ScanMatcher()
+    pose = matcher.correct(matcher.scan(obs.depth, env.camera), gmap, info.true_pose)
     assert math.hypot(pose[0] - info.true_pose[0], pose[1] - info.true_pose[1]) < 0.05
     empty = GlobalMap(MapConfig(), info.true_pose[:2])
-    assert ScanMatcher().correct(obs.depth, env.camera, empty, (1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
+    assert matcher.correct(matcher.scan(obs.depth, env.camera), empty, (1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
 
 
 def test_with_exact_odometry_and_depth_matching_every_step_adds_no_drift():

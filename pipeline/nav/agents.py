@@ -160,8 +160,9 @@ class MappingAgent(abc.ABC):
             prediction = self.heading.correct(obs.depth, self.camera, prediction)
         if self.matcher is not None:
             self.matcher.predict(math.hypot(fwd, left), turned)
-            prediction = self.matcher.correct(obs.depth, self.camera, self.map, prediction)
-            self.matcher.register(obs.depth, self.camera, self.map, prediction)
+            points = self.matcher.scan(obs.depth, self.camera)
+            prediction = self.matcher.correct(points, self.map, prediction)
+            self.matcher.register(points, self.map, prediction)
         self.pose = prediction
 
     def _feel(self, obs: Observation, feedback: Feedback | None) -> None:

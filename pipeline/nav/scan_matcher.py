@@ -129,20 +129,25 @@ class ScanMatcher:
         k = self.config.odometry_noise
         self.variance = (var_xy + (k * distance) ** 2 + distance**2 * var_th, var_th + (k * rotation) ** 2)
 
-    def correct(self, depth: np.ndarray, camera: PinholeCamera, gmap: GlobalMap, prediction: Pose) -> Pose:
-        """The corrected pose: the best match near ``prediction`` (the odometry estimate) fused with it by their
-        variances, or ``prediction`` itself when the scan does not match the map."""
+    def scan(self, depth: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+        """This frame's scan hits (N, 2) in the body frame [m], as :meth:`correct` and :meth:`register` take them."""
+        return scan_points(depth, camera, self.config.max_range, self.config.scan_rows)
+
+    def correct(self, points: np.ndarray, gmap: GlobalMap, prediction: Pose) -> Pose:
+        """The corrected pose: the best match of the scan ``points`` (body frame, :meth:`scan`) near ``prediction``
+        (the odometry estimate) fused with it by their variances, or ``prediction`` itself when the scan does not
+        match the map."""
         cfg = self.config
         self.last_score, self.last_correction = None, (0.0, 0.0, 0.0)
-        points = scan_points(depth, camera, cfg.max_range, cfg.scan_rows)
         if len(points) < cfg.min_points:
             return prediction
-        field = _likelihood_field(gmap, prediction[:2], cfg.max_range + cfg.search_xy + 1.0, cfg.sigma)
+        seen = _to_world(points, prediction)
+        field = _likelihood_field(gmap, _search_box(gmap, seen, cfg), cfg.sigma)
         if field is None:
             return prediction
         # Only hits near a registered surface carry information: a wall seen for the first time would
         # otherwise pull the scan along itself toward the part already mapped.
-        points = points[_near_surface(field, _to_world(points, prediction), cfg.search_xy / gmap.grid.cell_size + cfg.gate_cells)]
+        points = points[_near_surface(field, seen, cfg.search_xy / gmap.grid.cell_size + cfg.gate_cells)]
         if len(points) < cfg.min_points:
             return prediction
         coarse = _search(points, field, prediction, (0.0, 0.0, 0.0), cfg.search_xy, cfg.coarse_xy, cfg.search_theta_deg, cfg.coarse_theta_deg, cfg)
@@ -161,18 +166,21 @@ class ScanMatcher:
         self.last_correction = (dx, dy, dth)
         return (prediction[0] + dx, prediction[1] + dy, math.remainder(prediction[2] + dth, math.tau))
 
-    def register(self, depth: np.ndarray, camera: PinholeCamera, gmap: GlobalMap, pose: Pose) -> None:
-        """Add this frame's scan hits, seen from ``pose`` (the corrected estimate), to the map's reference."""
-        gmap.add_hits(_to_world(scan_points(depth, camera, self.config.max_range, self.config.scan_rows), pose))
+    def register(self, points: np.ndarray, gmap: GlobalMap, pose: Pose) -> None:
+        """Add this frame's scan ``points`` (body frame, :meth:`scan`), seen from ``pose`` (the corrected
+        estimate), to the map's reference."""
+        gmap.add_hits(_to_world(points, pose))
 
 
 @dataclass(frozen=True)
 class _Field:
-    """For each cell of a window of the map, the nearest registered surface: its mean point (x, y) [m] and its
-    unit normal, both (h, w, 2)."""
+    """For each cell of a window of the map, the nearest registered surface, packed as (h + 2, w + 2, 5):
+    its mean point x, y [m], its unit normal nx, ny, and how far along the surface a point may lie before it
+    is past it [m] (0 where the neighbourhood fits no line: the surface is then a point). A ring of cells
+    around the window holds a surface far away, so a lookup outside the window clips onto the ring and scores
+    0 without a test."""
 
-    point: np.ndarray
-    normal: np.ndarray
+    surface: np.ndarray
     distance: np.ndarray  # (h, w) distance from each cell to the nearest registered cell [cells]
     row0: int
     col0: int
@@ -181,8 +189,34 @@ class _Field:
     sigma: float
 
 
-def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: float, sigma: float) -> _Field | None:
-    """The nearest registered surface of every cell in a window (None with fewer than 3 hit cells there).
+def _search_box(gmap: GlobalMap, seen: np.ndarray, cfg: ScanMatcherConfig) -> tuple[int, int, int, int]:
+    """(row0, col0, row1, col1), half-open and clipped to the grid: the cells whose nearest surface a lookup of
+    the search can need, given the scan ``seen`` at the prediction (world xy (N, 2) [m]).
+
+    A searched pose moves a point by at most ``reach`` (the translation window plus one coarse step, and the
+    rotation window plus one coarse step at the farthest point); a point that passes the gate lies within
+    ``gate`` of a surface at the prediction. So the nearest surface of any looked-up point lies within
+    ``gate + 2 reach`` of the scan's bounding box; 3 more cells hold the normal's 5 x 5 neighbourhood and the
+    distance transform's rounding. The whole circle of ``max_range`` around the agent (the window this
+    replaced) is 3-5 times as many cells as the scan's box.
+    """
+    cell = gmap.grid.cell_size
+    theta = math.radians(cfg.search_theta_deg + cfg.coarse_theta_deg)
+    farthest = float(np.abs(seen - seen.mean(axis=0)).max()) + cfg.max_range  # a bound on any point's range
+    reach = cfg.search_xy + cfg.coarse_xy + farthest * math.sin(min(theta, math.pi / 2))
+    margin = int(math.ceil((cfg.search_xy + 2.0 * reach) / cell + cfg.gate_cells)) + 3
+    (rmin, cmin), (rmax, cmax) = gmap.grid.to_cell(seen.min(axis=0)), gmap.grid.to_cell(seen.max(axis=0))
+    rows, cols = gmap.grid.shape
+    return (
+        int(np.clip(rmin - margin, 0, rows)),
+        int(np.clip(cmin - margin, 0, cols)),
+        int(np.clip(rmax + margin + 1, 0, rows)),
+        int(np.clip(cmax + margin + 1, 0, cols)),
+    )
+
+
+def _likelihood_field(gmap: GlobalMap, box: tuple[int, int, int, int], sigma: float) -> _Field | None:
+    """The nearest registered surface of every cell in ``box`` (None with fewer than 3 hit cells there).
 
     Scan points registered at their matched poses, not the averaged occupancy:
     rays grazing a wall carve free space through the wall cells they cross,
@@ -191,65 +225,72 @@ def _likelihood_field(gmap: GlobalMap, centre: tuple[float, float], radius: floa
     (point-to-line matching, as PL-ICP: distance to the nearest mean *point*
     would pull a scan along a wall toward the sample spacing).
     """
-    r0, c0, r1, c1 = gmap.grid.window(centre, radius)
+    r0, c0, r1, c1 = box
     win = (slice(r0, r1), slice(c0, c1))
     count = gmap.hit_n[win]
     hit = count > 0
     if hit.sum() < 3:
         return None
     n = np.maximum(count, 1.0).astype(np.float64)
-    mx, my, w = gmap.hit_x[win] / n, gmap.hit_y[win] / n, hit.astype(np.float64)
+    # Mean points relative to the window's corner: the second moments below then lose no digits to the offset.
+    corner = gmap.grid.to_world(np.array([r0, c0]))  # the centre of the window's first cell [m]
+    mx, my, w = gmap.hit_x[win] / n - corner[0], gmap.hit_y[win] / n - corner[1], hit.astype(np.float64)
 
-    def box(a: np.ndarray) -> np.ndarray:  # neighbourhood sums over 5 x 5 cells
+    def box_sum(a: np.ndarray) -> np.ndarray:  # neighbourhood sums over 5 x 5 cells
         return cv2.boxFilter(a, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
-    sw = np.maximum(box(w), 1.0)
-    ex, ey = box(w * mx) / sw, box(w * my) / sw
-    cxx, cyy, cxy = box(w * mx * mx) / sw - ex * ex, box(w * my * my) / sw - ey * ey, box(w * mx * my) / sw - ex * ey
+    cells = box_sum(w)
+    sw = np.maximum(cells, 1.0)
+    ex, ey = box_sum(w * mx) / sw, box_sum(w * my) / sw
+    cxx, cyy, cxy = box_sum(w * mx * mx) / sw - ex * ex, box_sum(w * my * my) / sw - ey * ey, box_sum(w * mx * my) / sw - ex * ey
     along = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # the direction of largest spread: the surface
-    normal = np.stack([-np.sin(along), np.cos(along)], axis=-1)
+    # A line needs 3 cells spread along one direction (the smaller spread under a quarter of the larger).
+    # Fewer cells, or a corner or blob, have no direction: the angle of a zero spread is the box filter's
+    # running-sum rounding, and it changed with the window's position. Such a surface is its point.
+    half, diff = 0.5 * (cxx + cyy), np.hypot(0.5 * (cxx - cyy), cxy)
+    line = (cells >= 2.5) & (half - diff < 0.25 * (half + diff))
     distance, labels = cv2.distanceTransformWithLabels((~hit).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    rows, cols = np.nonzero(hit)  # label k (1-based) is the k-th zero pixel in row-major order
-    nearest = (rows[labels - 1], cols[labels - 1])
-    point = np.stack([mx[nearest], my[nearest]], axis=-1)
-    return _Field(point, normal[nearest], distance, r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+    # Label k (1-based) is the k-th zero pixel in row-major order: each hit cell's surface, then each cell's nearest.
+    rows, cols = np.nonzero(hit)
+    a = along[rows, cols]
+    own = np.stack([mx[rows, cols] + corner[0], my[rows, cols] + corner[1], -np.sin(a), np.cos(a), np.where(line[rows, cols], gmap.grid.cell_size, 0.0)], axis=-1)
+    surface = np.empty((r1 - r0 + 2, c1 - c0 + 2, 5))
+    surface[...] = (_FAR, _FAR, 1.0, 0.0, 0.0)
+    surface[1:-1, 1:-1] = own[labels - 1]
+    return _Field(surface, distance, r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
 
 
-def _window_cells(field: _Field, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(row, col, inside) of world points (..., 2) in the field's window; outside points get cell (0, 0)."""
-    col = np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
-    row = np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
-    h, w = field.point.shape[:2]
-    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    return np.where(inside, row, 0), np.where(inside, col, 0), inside
+_FAR = 1e6  # [m] the ring's surface point: any lookup there is ~1e6 sigma away from it
 
 
 def _near_surface(field: _Field, xy: np.ndarray, gate_cells: float) -> np.ndarray:
     """(N,) bool: the world points (N, 2) lie within ``gate_cells`` of a registered surface."""
-    row, col, inside = _window_cells(field, xy)
-    return inside & (field.distance[row, col] <= gate_cells)
+    col = np.floor((xy[:, 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
+    row = np.floor((xy[:, 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
+    h, w = field.distance.shape
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    return inside & (field.distance[np.where(inside, row, 0), np.where(inside, col, 0)] <= gate_cells)
 
 
 def _lookup(field: _Field, xy: np.ndarray) -> np.ndarray:
     """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface (along
     its normal, plus how far the point lies past the surface's cell along it); 0 outside the window."""
-    row, col, inside = _window_cells(field, xy)
-    offset = xy - field.point[row, col]
-    normal = field.normal[row, col]
-    across = (offset * normal).sum(axis=-1)
-    beyond = np.maximum(np.abs(offset[..., 0] * normal[..., 1] - offset[..., 1] * normal[..., 0]) - field.cell_size, 0.0)
-    return np.where(inside, np.exp(-0.5 * (across**2 + beyond**2) / field.sigma**2), 0.0)
+    h, w = field.surface.shape[:2]
+    # Cells in the ring-padded window: one gather of the packed surface, no test for the window's edges.
+    col = np.clip(np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - (field.col0 - 1), 0, w - 1)
+    row = np.clip(np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - (field.row0 - 1), 0, h - 1)
+    surface = field.surface.reshape(-1, 5)[row * w + col]
+    ox, oy = xy[..., 0] - surface[..., 0], xy[..., 1] - surface[..., 1]
+    nx, ny = surface[..., 2], surface[..., 3]
+    across = ox * nx + oy * ny
+    beyond = np.maximum(np.abs(ox * ny - oy * nx) - surface[..., 4], 0.0)
+    return np.exp((across**2 + beyond**2) * (-0.5 / field.sigma**2))
 
 
 def _to_world(points: np.ndarray, pose: Pose) -> np.ndarray:
     """Body-frame points (N, 2) seen from ``pose``, in world xy (N, 2) [m]."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     return np.stack([pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]], axis=1)
-
-
-def _score_at(points: np.ndarray, field: _Field, pose: Pose) -> float:
-    """Mean likelihood of body-frame ``points`` seen from ``pose``."""
-    return float(_lookup(field, _to_world(points, pose)).mean())
 
 
 def _search(
