@@ -79,13 +79,19 @@ class AgentConfig:
     replan_every: int = 10  # steps between A* re-plans (the paper's baselines; 1 for nav-replan1)
     goal_tolerance: float = 0.3  # navigation: the agent holds still once its estimate is this close to the goal [m]
     recoveries_per_goal: int = 2  # exploration: stuck recoveries on one goal before it is blacklisted
+    # A goal whose route keeps growing as the map fills in is chased across the map: on test map 1000 one
+    # frontier 10 m away held the agent for 1,500 steps while its path swung between 33 and 71 m.
+    progress_timeout: int = 100  # exploration: a goal whose path got no shorter (by progress_min) in this many steps is blacklisted
+    progress_min: float = 0.5  # ... by at least this much [m]
     check_ahead: float = 1.5  # re-plan at once when the cost along this much of the path ahead rises [m]
     cost_rise: float = 2.0  # ... by more than this (a new obstacle near the path is a rise to inf)
     bump_clearance: float = 0.75  # a bump with the scanline reading farther than this [m] hit something it cannot see
 
     def __post_init__(self) -> None:
-        if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.goal_tolerance <= 0:
-            raise ConfigError("replan_every and recoveries_per_goal must be >= 1, goal_tolerance > 0")
+        if self.replan_every < 1 or self.recoveries_per_goal < 1 or self.progress_timeout < 1 or self.goal_tolerance <= 0:
+            raise ConfigError("replan_every, recoveries_per_goal and progress_timeout must be >= 1, goal_tolerance > 0")
+        if self.progress_min < 0:
+            raise ConfigError("progress_min must be >= 0")
         if self.check_ahead <= 0 or self.cost_rise <= 0 or self.bump_clearance <= 0:
             raise ConfigError("check_ahead, cost_rise and bump_clearance must be > 0")
 
@@ -297,7 +303,8 @@ class PlanningAgent(MappingAgent):
 
 
 class FrontierAgent(PlanningAgent):
-    """Frontier exploration: re-plan every ``replan_every`` steps, new goal on arrival, when unreachable or stuck."""
+    """Frontier exploration: re-plan every ``replan_every`` steps, new goal on arrival, when unreachable, stuck,
+    or when its path has not got shorter for ``progress_timeout`` steps (explore_lite's progress timeout)."""
 
     name = "frontier"
 
@@ -306,6 +313,8 @@ class FrontierAgent(PlanningAgent):
         self.explorer = FrontierExplorer(self.config.frontier, self.config.planner)
         self._goal_xy: XY | None = None
         self._recoveries_at_goal = 0
+        self._shortest = math.inf  # the shortest path to the current goal so far [m] ...
+        self._shortest_step = 0  # ... and the step it was planned
 
     def _decide(self, obs: Observation, feedback: Feedback | None) -> int:
         pose = self.pose
@@ -313,6 +322,8 @@ class FrontierAgent(PlanningAgent):
         if self.follower.recovering:
             return self._follow(pose)
         if self.follower.recoveries - self._recoveries_at_goal >= self.config.recoveries_per_goal:
+            self.explorer.reject_goal()
+        if self._goal_xy is not None and self.steps - self._shortest_step > self.config.progress_timeout:
             self.explorer.reject_goal()
         # Re-plan on schedule, on arrival, and when the goal was given up on; after a
         # failed selection (no path) wait for the schedule instead of retrying every step.
@@ -330,8 +341,12 @@ class FrontierAgent(PlanningAgent):
         if self.explorer.goal != self._goal_xy:
             self._goal_xy = self.explorer.goal
             self._recoveries_at_goal = self.follower.recoveries
+            self._shortest = math.inf
         self._set_plan(None if plan is None else plan.waypoints)
         self.goal = self.explorer.goal
+        length = math.inf if self.path is None else float(np.hypot(*np.diff(self.path, axis=0).T).sum())
+        if length < self._shortest - self.config.progress_min or self._shortest == math.inf:
+            self._shortest, self._shortest_step = length, self.steps
 
 
 class NavAgent(PlanningAgent):
