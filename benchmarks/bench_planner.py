@@ -13,6 +13,9 @@
   ``frontier+affordance`` with the scan matcher on. The affordance is the
   model given by ``--model``, or without one a stand-in that costs nothing, so
   the line then measures the stack alone. Target: <= 20 s per 2000 steps.
+  The line says what the episode did (area explored, metres travelled, the
+  last step the body moved, damage): one that stopped early is cheap, so
+  compare times only between episodes that did comparable work.
 
 Times are CPU seconds of this process (steadier than wall time on a shared
 machine). One JSON line per configuration.
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 
 import numpy as np
@@ -121,12 +125,17 @@ def bench_episode(name: str, steps: int, model_path: str | None, scan_matcher: b
             affordance = lambda rgbd: np.zeros(rgbd.shape[:2], np.float32)  # noqa: E731
     config = AgentConfig(scan_matching=scan_matcher)
     agent = make_agent(name, affordance=affordance, seed=0, config=config)
-    obs, _ = env.reset(seed=0)
+    obs, info = env.reset(seed=0)
     agent.reset(env.camera, obs.odometry)
-    feedback = None
+    feedback, damage, travelled, last_move = None, 0.0, 0.0, 0
     t = time.process_time()
-    for _ in range(steps):
-        obs, feedback, _ = env.step(agent.act(obs, feedback))
+    for step in range(steps):
+        before = info.true_pose
+        obs, feedback, info = env.step(agent.act(obs, feedback))
+        damage += feedback.damage
+        moved = math.hypot(info.true_pose[0] - before[0], info.true_pose[1] - before[1])  # measured, never shown to the agent
+        travelled += moved
+        last_move = step + 1 if moved > 0.01 else last_move
     seconds = time.process_time() - t
     return {
         "bench": "planner",
@@ -135,6 +144,11 @@ def bench_episode(name: str, steps: int, model_path: str | None, scan_matcher: b
         "affordance": ("model" if model_path else "zero stand-in") if affordance else "none",
         "scan_matcher": scan_matcher,
         "steps": steps,
+        # What the episode did: an agent that stopped early (no frontier left, pinned) makes a cheap episode.
+        "explored_m2": round(agent.map.explored_area(), 1),
+        "travelled_m": round(travelled, 1),
+        "last_move_step": last_move,
+        "damage": round(damage, 1),
         "s_per_episode": round(seconds, 2),
         "s_per_2000_steps": round(seconds * 2000 / steps, 2),
         "target_s_2000": 20.0,

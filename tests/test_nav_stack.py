@@ -221,3 +221,51 @@ def test_a_window_of_the_cost_map_is_the_same_as_the_whole_map_cut_there():
     assert np.array_equal(window, whole[15:60, 30:70])
     gmap.changed()
     assert np.array_equal(gmap.cost_window(-5, 90, 20, 120), whole[0:20, 90:96])  # clipped to the grid
+
+
+class _GoalWithPath:
+    """A stand-in explorer: one goal at a time, whose path from wherever the agent is has a length set by the test
+    (along +x and -x in turn, so the agent stays in the middle of the room and never bumps)."""
+
+    def __init__(self, length_cells) -> None:
+        self.length_cells = length_cells  # plans so far -> path length [cells]
+        self.goal, self.plans, self.rejected_at = (9.0, 9.0), 0, []
+        self.agent = None
+
+    def reject_goal(self) -> None:
+        self.rejected_at.append(self.agent.steps)
+        self.goal = None
+
+    def plan(self, gmap, position):
+        from l2m.pipeline.nav.planning import Plan
+
+        if self.goal is None:
+            self.goal = (9.0, 9.0 + len(self.rejected_at))  # a new goal
+        start = gmap.grid.to_cell(np.asarray(position))
+        n = self.length_cells(self.plans)
+        cells = start + np.stack([np.zeros(n + 1), np.arange(n + 1) * (-1) ** self.plans], axis=1).astype(np.int64)
+        self.plans += 1
+        return Plan(cells, float(n), cells.astype(np.float64))
+
+
+def test_an_exploration_goal_whose_path_never_shortens_is_given_up_and_one_that_shortens_is_kept():
+    from synthetic_room import SyntheticRoom, run_episode
+
+    config = make_agent("frontier").config
+    for shrinking in (False, True):
+        agent = make_agent("frontier", seed=0)
+        explorer = _GoalWithPath(lambda k: max(48 - k, 1) if shrinking else 48)  # 6 m, or one cell shorter a plan
+        room = SyntheticRoom(size=(16.0, 12.0), start=(8.0, 6.0, 0.0))
+        obs = room.reset()
+        agent.reset(room.camera, obs.odometry)
+        agent.explorer = explorer
+        explorer.agent = agent
+        feedback = None
+        for _ in range(300):
+            obs, feedback = room.step(agent.act(obs, feedback))
+        if shrinking:  # 0.5 m shorter every 4 plans, well within the timeout
+            assert explorer.rejected_at == []
+        else:  # given up once its path had stayed 6 m for progress_timeout steps, then the same for the next goal
+            first = explorer.rejected_at[0]
+            assert config.progress_timeout < first <= config.progress_timeout + config.replan_every + 1
+            assert len(explorer.rejected_at) >= 2 and explorer.rejected_at[1] - first > config.progress_timeout

@@ -142,7 +142,7 @@ class ScanMatcher:
         if len(points) < cfg.min_points:
             return prediction
         seen = _to_world(points, prediction)
-        field = _likelihood_field(gmap, _search_box(gmap, seen, cfg), cfg.sigma)
+        field = _likelihood_field(gmap, _search_box(gmap, seen, float(np.hypot(*points.T).max()), cfg), cfg.sigma)
         if field is None:
             return prediction
         # Only hits near a registered surface carry information: a wall seen for the first time would
@@ -189,9 +189,10 @@ class _Field:
     sigma: float
 
 
-def _search_box(gmap: GlobalMap, seen: np.ndarray, cfg: ScanMatcherConfig) -> tuple[int, int, int, int]:
+def _search_box(gmap: GlobalMap, seen: np.ndarray, farthest: float, cfg: ScanMatcherConfig) -> tuple[int, int, int, int]:
     """(row0, col0, row1, col1), half-open and clipped to the grid: the cells whose nearest surface a lookup of
-    the search can need, given the scan ``seen`` at the prediction (world xy (N, 2) [m]).
+    the search can need, given the scan ``seen`` at the prediction (world xy (N, 2) [m]) and its farthest
+    point's distance from the agent [m].
 
     A searched pose moves a point by at most ``reach`` (the translation window plus one coarse step, and the
     rotation window plus one coarse step at the farthest point); a point that passes the gate lies within
@@ -202,7 +203,6 @@ def _search_box(gmap: GlobalMap, seen: np.ndarray, cfg: ScanMatcherConfig) -> tu
     """
     cell = gmap.grid.cell_size
     theta = math.radians(cfg.search_theta_deg + cfg.coarse_theta_deg)
-    farthest = float(np.abs(seen - seen.mean(axis=0)).max()) + cfg.max_range  # a bound on any point's range
     reach = cfg.search_xy + cfg.coarse_xy + farthest * math.sin(min(theta, math.pi / 2))
     margin = int(math.ceil((cfg.search_xy + 2.0 * reach) / cell + cfg.gate_cells)) + 3
     (rmin, cmin), (rmax, cmax) = gmap.grid.to_cell(seen.min(axis=0)), gmap.grid.to_cell(seen.max(axis=0))
