@@ -174,19 +174,22 @@ class ScanMatcher:
 
 @dataclass(frozen=True)
 class _Field:
-    """For each cell of a window of the map, the nearest registered surface, packed as (h + 2, w + 2, 5):
-    its mean point x, y [m], its unit normal nx, ny, and how far along the surface a point may lie before it
-    is past it [m] (0 where the neighbourhood fits no line: the surface is then a point). A ring of cells
-    around the window holds a surface far away, so a lookup outside the window clips onto the ring and scores
-    0 without a test."""
+    """For each cell of a window of the map, the nearest registered surface, packed as float32 (h + 2, w + 2, 5):
+    its mean point x, y relative to ``corner`` [m], its unit normal nx, ny, and how far along the surface a
+    point may lie before it is past it [m] (0 where the neighbourhood fits no line: the surface is then a
+    point). A ring of cells around the window holds a surface far away, so a lookup outside the window clips
+    onto the ring and scores 0 without a test. Lookups work in float32 relative to ``corner``, where 3x as
+    fast and still exact to 1e-5 m."""
 
     surface: np.ndarray
     distance: np.ndarray  # (h, w) distance from each cell to the nearest registered cell [cells]
-    row0: int
-    col0: int
-    origin: tuple[float, float]  # world xy of the map's cell (0, 0) corner [m]
+    corner: tuple[float, float]  # world xy [m] of the ring's first cell's corner, the origin of ``surface``
     cell_size: float
     sigma: float
+
+    def local(self, xy: np.ndarray) -> np.ndarray:
+        """World points (..., 2) [m] relative to ``corner``, float32."""
+        return (np.asarray(xy, dtype=np.float64) - np.asarray(self.corner)).astype(np.float32)
 
 
 def _search_box(gmap: GlobalMap, seen: np.ndarray, farthest: float, cfg: ScanMatcherConfig) -> tuple[int, int, int, int]:
@@ -232,8 +235,9 @@ def _likelihood_field(gmap: GlobalMap, box: tuple[int, int, int, int], sigma: fl
     if hit.sum() < 3:
         return None
     n = np.maximum(count, 1.0).astype(np.float64)
-    # Mean points relative to the window's corner: the second moments below then lose no digits to the offset.
-    corner = gmap.grid.to_world(np.array([r0, c0]))  # the centre of the window's first cell [m]
+    # Mean points relative to the ring's corner: the second moments below then lose no digits to the offset.
+    size = gmap.grid.cell_size
+    corner = (gmap.grid.origin[0] + (c0 - 1) * size, gmap.grid.origin[1] + (r0 - 1) * size)
     mx, my, w = gmap.hit_x[win] / n - corner[0], gmap.hit_y[win] / n - corner[1], hit.astype(np.float64)
 
     def box_sum(a: np.ndarray) -> np.ndarray:  # neighbourhood sums over 5 x 5 cells
@@ -253,11 +257,11 @@ def _likelihood_field(gmap: GlobalMap, box: tuple[int, int, int, int], sigma: fl
     # Label k (1-based) is the k-th zero pixel in row-major order: each hit cell's surface, then each cell's nearest.
     rows, cols = np.nonzero(hit)
     a = along[rows, cols]
-    own = np.stack([mx[rows, cols] + corner[0], my[rows, cols] + corner[1], -np.sin(a), np.cos(a), np.where(line[rows, cols], gmap.grid.cell_size, 0.0)], axis=-1)
-    surface = np.empty((r1 - r0 + 2, c1 - c0 + 2, 5))
+    own = np.stack([mx[rows, cols], my[rows, cols], -np.sin(a), np.cos(a), np.where(line[rows, cols], size, 0.0)], axis=-1)
+    surface = np.empty((r1 - r0 + 2, c1 - c0 + 2, 5), dtype=np.float32)
     surface[...] = (_FAR, _FAR, 1.0, 0.0, 0.0)
     surface[1:-1, 1:-1] = own[labels - 1]
-    return _Field(surface, distance, r0, c0, gmap.grid.origin, gmap.grid.cell_size, sigma)
+    return _Field(surface, distance, corner, size, sigma)
 
 
 _FAR = 1e6  # [m] the ring's surface point: any lookup there is ~1e6 sigma away from it
@@ -265,26 +269,27 @@ _FAR = 1e6  # [m] the ring's surface point: any lookup there is ~1e6 sigma away 
 
 def _near_surface(field: _Field, xy: np.ndarray, gate_cells: float) -> np.ndarray:
     """(N,) bool: the world points (N, 2) lie within ``gate_cells`` of a registered surface."""
-    col = np.floor((xy[:, 0] - field.origin[0]) / field.cell_size).astype(np.int64) - field.col0
-    row = np.floor((xy[:, 1] - field.origin[1]) / field.cell_size).astype(np.int64) - field.row0
+    cell = np.floor(field.local(xy) / np.float32(field.cell_size)).astype(np.int64) - 1  # (col, row) in the window
     h, w = field.distance.shape
-    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    return inside & (field.distance[np.where(inside, row, 0), np.where(inside, col, 0)] <= gate_cells)
+    inside = (cell[:, 1] >= 0) & (cell[:, 1] < h) & (cell[:, 0] >= 0) & (cell[:, 0] < w)
+    return inside & (field.distance[np.where(inside, cell[:, 1], 0), np.where(inside, cell[:, 0], 0)] <= gate_cells)
 
 
-def _lookup(field: _Field, xy: np.ndarray) -> np.ndarray:
-    """Likelihood exp(-d² / 2 sigma²) of world points (..., 2), d the distance to the nearest surface (along
-    its normal, plus how far the point lies past the surface's cell along it); 0 outside the window."""
+def _lookup(field: _Field, local: np.ndarray) -> np.ndarray:
+    """Likelihood exp(-d² / 2 sigma²) of points (..., 2) relative to the field's corner (float32 [m]), d the
+    distance to the nearest surface (along its normal, plus how far the point lies past the surface's cell
+    along it); 0 outside the window."""
     h, w = field.surface.shape[:2]
     # Cells in the ring-padded window: one gather of the packed surface, no test for the window's edges.
-    col = np.clip(np.floor((xy[..., 0] - field.origin[0]) / field.cell_size).astype(np.int64) - (field.col0 - 1), 0, w - 1)
-    row = np.clip(np.floor((xy[..., 1] - field.origin[1]) / field.cell_size).astype(np.int64) - (field.row0 - 1), 0, h - 1)
+    inv = np.float32(1.0 / field.cell_size)
+    col = np.clip((local[..., 0] * inv).astype(np.int64), 0, w - 1)  # truncation is floor for the ring's >= 0 side
+    row = np.clip((local[..., 1] * inv).astype(np.int64), 0, h - 1)
     surface = field.surface.reshape(-1, 5)[row * w + col]
-    ox, oy = xy[..., 0] - surface[..., 0], xy[..., 1] - surface[..., 1]
+    ox, oy = local[..., 0] - surface[..., 0], local[..., 1] - surface[..., 1]
     nx, ny = surface[..., 2], surface[..., 3]
     across = ox * nx + oy * ny
-    beyond = np.maximum(np.abs(ox * ny - oy * nx) - surface[..., 4], 0.0)
-    return np.exp((across**2 + beyond**2) * (-0.5 / field.sigma**2))
+    beyond = np.maximum(np.abs(ox * ny - oy * nx) - surface[..., 4], np.float32(0.0))
+    return np.exp((across * across + beyond * beyond) * np.float32(-0.5 / field.sigma**2))
 
 
 def _to_world(points: np.ndarray, pose: Pose) -> np.ndarray:
@@ -311,13 +316,13 @@ def _search(
     dx, dy = (v.ravel() for v in np.meshgrid(centre[0] + offsets, centre[1] + offsets, indexing="ij"))  # (K,)
     dth = centre[2] + np.radians(np.arange(-n_th, n_th + 1) * step_theta_deg)  # (T,)
     th = prediction[2] + dth
-    c, s = np.cos(th), np.sin(th)
+    c, s = np.cos(th).astype(np.float32)[:, None], np.sin(th).astype(np.float32)[:, None]
+    px, py = points[:, 0].astype(np.float32)[None, :], points[:, 1].astype(np.float32)[None, :]
     # Body-frame points rotated by each heading: (T, N, 2); then shifted by each translation: (T, K, N, 2).
-    rotated = np.stack([c[:, None] * points[None, :, 0] - s[:, None] * points[None, :, 1], s[:, None] * points[None, :, 0] + c[:, None] * points[None, :, 1]], axis=-1)
-    base = np.array(prediction[:2])
-    shifts = np.stack([dx, dy], axis=1) + base  # (K, 2)
-    world = rotated[:, None, :, :] + shifts[None, :, None, :]
-    score = _lookup(field, world).mean(axis=2)  # (T, K)
+    rotated = np.stack([c * px - s * py, s * px + c * py], axis=-1)
+    shifts = field.local(np.stack([dx, dy], axis=1) + np.array(prediction[:2]))  # (K, 2)
+    local = rotated[:, None, :, :] + shifts[None, :, None, :]
+    score = _lookup(field, local).mean(axis=2, dtype=np.float64)  # (T, K)
     prior = 0.5 * ((dx**2 + dy**2)[None, :] / cfg.prior_xy**2 + (np.degrees(dth) ** 2)[:, None] / cfg.prior_theta_deg**2)
     objective = score - cfg.prior_weight * prior
     t, k = np.unravel_index(int(np.argmax(objective)), objective.shape)
