@@ -74,3 +74,20 @@ def test_with_exact_odometry_and_depth_matching_every_step_adds_no_drift():
         obs, feedback, info = env.step(action)
     assert math.hypot(info.true_pose[0] - start[0], info.true_pose[1] - start[1]) > 25.0  # it went down the hall
     assert worst <= 0.1
+
+
+def test_a_wall_is_matched_point_to_line_and_a_lone_post_point_to_point():
+    from l2m.pipeline.nav.scan_matcher import _likelihood_field, _lookup
+
+    gmap = GlobalMap(MapConfig(size_cells=64), (4.0, 4.0))  # origin (0, 0), 0.125 m cells
+    wall = np.stack([np.linspace(1.0, 3.0, 40), np.full(40, 2.0)], axis=1)  # a 2 m wall along x at y = 2
+    post = np.array([[6.0, 6.0]])  # one hit, 3 m from anything else
+    gmap.add_hits(np.vstack([wall, post]))
+    field = _likelihood_field(gmap, (0, 0, 64, 64), sigma=0.08)
+    like = lambda xy: _lookup(field, field.local(np.asarray(xy, dtype=np.float64)))  # noqa: E731
+    # Along the wall the likelihood stays 1, across it falls as a Gaussian of the distance.
+    assert np.allclose(like([[1.53, 2.0], [2.47, 2.0]]), 1.0, atol=1e-3)
+    assert np.isclose(like([[2.0, 2.1]])[0], math.exp(-0.5 * (0.1 / 0.08) ** 2), rtol=1e-3)
+    # The post has no direction: 0.1 m from it is as unlikely whichever way, as 0.1 m off the wall.
+    off = 0.1 * np.array([[1.0, 0.0], [0.0, 1.0], [-0.7071, 0.7071]])
+    assert np.allclose(like(post + off), math.exp(-0.5 * (0.1 / 0.08) ** 2), rtol=1e-3)
