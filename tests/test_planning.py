@@ -154,7 +154,44 @@ def test_explorer_picks_the_nearest_reachable_frontier_and_replaces_an_unreachab
     explorer.reset()
     plan = explorer.plan(gmap, (3.5, 1.0))
     assert plan is not None and explorer.goal[0] > 6.25
-    assert explorer.rejected  # the unreachable goal was blacklisted
+    assert explorer.unreachable  # the unreachable goal is passed over while another is reachable
+
+
+def sealed_room(blocker_seen_ago: int) -> GlobalMap:
+    """An 8 m map whose only unknown pocket (far right) lies beyond a wall at x = 3.75 m; its 1.5 m door is
+    blocked by something mapped as an obstacle, last seen ``blocker_seen_ago`` steps ago (the wall: now)."""
+    gmap = GlobalMap(MapConfig(size_cells=64), (4.0, 4.0))  # origin (0, 0), 0.125 m cells
+    gmap.known[:, :] = True
+    gmap.known[28:36, 58:62] = False
+    gmap.step = 500
+    gmap.occupancy[:, 30] = 1.0
+    gmap.obstacle_step[:, 30] = gmap.step
+    gmap.occupancy[26:38, 29:32] = 1.0  # the blocker, filling the door
+    gmap.obstacle_step[26:38, 29:32] = gmap.step - blocker_seen_ago
+    gmap._cost = None
+    return gmap
+
+
+def test_goals_sealed_off_for_a_while_are_tried_again_once_nothing_is_reachable():
+    gmap = sealed_room(blocker_seen_ago=0)  # just seen: nothing to look at again
+    explorer = FrontierExplorer(FrontierConfig(min_goal_distance=0.5), PlannerConfig())
+    assert explorer.plan(gmap, (1.5, 4.0)) is None and explorer.goal is None
+    # It walks off, and the door is seen free: the frontier beyond is chosen again, not left blacklisted.
+    gmap.occupancy[26:38, 29:32] = 0.0
+    gmap._cost = None
+    plan = explorer.plan(gmap, (1.5, 4.0))
+    assert plan is not None and explorer.goal[0] > 6.25
+
+
+def test_sealed_in_the_explorer_goes_to_look_again_at_an_obstacle_it_has_not_seen_for_long():
+    explorer = FrontierExplorer(FrontierConfig(min_goal_distance=0.5, stale_after=100), PlannerConfig())
+    assert explorer.plan(sealed_room(blocker_seen_ago=50), (1.5, 4.0)) is None  # seen recently: believed
+    gmap = sealed_room(blocker_seen_ago=200)
+    plan = explorer.plan(gmap, (1.5, 4.0))
+    assert plan is not None and explorer.goal[0] > 6.25  # still the frontier beyond the door ...
+    end = gmap.grid.to_world(plan.cells[-1])
+    assert 2.5 < end[0] < 3.75 and abs(end[1] - 4.0) < 0.75  # ... but it drives only up to the door, to see it
+    assert np.isfinite(inflate(gmap.cost_map(), 0.125, PlannerConfig())[plan.cells[1:, 0], plan.cells[1:, 1]]).all()
 
 
 def test_explorer_never_picks_a_goal_on_a_predicted_hazard():

@@ -6,7 +6,18 @@ not on a predicted hazard). They are grouped into clusters with
 OpenCV's connected components; each cluster offers one goal, its cell nearest
 the cluster's centroid. The explorer keeps its goal until it arrives, the
 frontier there has been observed away, A* finds no path to it, or the agent
-gives up on it (stuck); a goal given up on is blacklisted for the episode.
+gives up on it (stuck); a goal given up on is blacklisted for the episode. A goal
+A* found no path to is passed over only while some other goal is reachable: when
+none is, they are all tried again at the next selection.
+
+Sealed in (no frontier reachable), the explorer goes to look again: it plans to a
+frontier as if obstacles the scanline has not seen for ``stale_after`` steps were
+passable at ``stale_cost``, and drives the part of that path the map allows, up to
+the first impassable cell. A monster mapped in a corridor as it came down it stays
+an obstacle until the corridor is seen again; on test map 1000 that sealed the
+agent in a room, and it turned in place for the last 1,364 of its 2,000 steps.
+Walls in view are seen every step, so they are never stale, and a stale one looked
+at again is an obstacle again: the fallback ends when nothing stale is left.
 """
 
 from __future__ import annotations
@@ -31,10 +42,14 @@ class FrontierConfig:
     blacklist_radius: float = 1.0  # goals this close [m] to a rejected one are not selected again
     max_candidates: int = 6  # goals tried with A* per selection, nearest first
     max_goal_cost: float = 10.0  # goals only on cells the inflated cost map prices below this (not on hazards)
+    stale_after: int = 100  # sealed in: obstacles unseen for this many steps may have left ... [steps]
+    stale_cost: float = 10.0  # ... and are priced so when planning where to look again
 
     def __post_init__(self) -> None:
         if self.min_cluster_cells < 1 or self.max_candidates < 1 or self.max_goal_cost <= 1:
             raise ConfigError("min_cluster_cells and max_candidates must be >= 1, max_goal_cost > 1")
+        if self.stale_after < 1 or self.stale_cost < 1:
+            raise ConfigError("stale_after and stale_cost must be >= 1")
         if self.arrival_radius <= 0 or self.blacklist_radius < 0:
             raise ConfigError("arrival_radius must be > 0 and blacklist_radius >= 0")
 
@@ -95,7 +110,8 @@ class FrontierExplorer:
 
     def reset(self) -> None:
         self.goal: tuple[float, float] | None = None  # world xy of the current goal [m] (the grid may grow)
-        self.rejected: list[tuple[float, float]] = []  # world xy of goals given up on [m]
+        self.rejected: list[tuple[float, float]] = []  # world xy of goals given up on [m], for the episode
+        self.unreachable: list[tuple[float, float]] = []  # world xy of goals A* found no path to [m], until none is reachable
 
     def reject_goal(self) -> None:
         """Give up on the current goal (the agent kept getting stuck): blacklist it, select anew next time."""
@@ -120,8 +136,42 @@ class FrontierExplorer:
                 plan = plan_path(cost, start, goal, grid.cell_size, self.planner, inflated)
                 if plan is not None:
                     return plan
-                self.reject_goal()
-        return self._select(frontiers, grid_map, cost, inflated, start, here)
+                self.unreachable.append(self.goal)
+                self.goal = None
+        plan = self._select(frontiers, grid_map, cost, inflated, start, here)
+        if plan is None:
+            self.unreachable.clear()  # nothing is reachable now: try them all again next time
+            plan = self._look_again(frontiers, grid_map, cost, inflated, start, here)
+        return plan
+
+    def _look_again(
+        self,
+        frontiers: Frontiers,
+        grid_map: GlobalMap,
+        cost: np.ndarray,
+        inflated: np.ndarray,
+        start: tuple[int, int],
+        here: np.ndarray,
+    ) -> Plan | None:
+        """Sealed in: a plan up to the first impassable cell of a path to a frontier through stale obstacles
+        (the goal stays that frontier); None when no stale obstacle opens a way."""
+        stale = np.isinf(cost) & (grid_map.obstacle_step <= grid_map.step - self.config.stale_after) & ~grid_map.bumped
+        if not stale.any():
+            return None
+        relaxed = cost.copy()
+        relaxed[stale] = self.config.stale_cost
+        through = self._select(frontiers, grid_map, relaxed, inflate(relaxed, grid_map.grid.cell_size, self.planner), start, here)
+        self.unreachable.clear()
+        if through is None:
+            return None
+        # Drive what the map allows: up to the first impassable cell once clear of the start's neighbourhood.
+        cells = through.cells
+        away = np.hypot(*(cells - np.asarray(start)).T) > self.planner.inflation_radius / grid_map.grid.cell_size + 1
+        blocked = np.flatnonzero(away & np.isinf(inflated[cells[:, 0], cells[:, 1]]))
+        if blocked.size == 0 or blocked[0] < 2:
+            return None
+        look = tuple(int(v) for v in cells[blocked[0] - 1])
+        return plan_path(cost, start, look, grid_map.grid.cell_size, self.planner, inflated)
 
     def _still_frontier(self, frontiers: Frontiers, grid_map: GlobalMap, goal: tuple[int, int]) -> bool:
         """Whether frontier cells remain within arrival_radius of the goal cell (else it was observed from afar)."""
@@ -143,8 +193,8 @@ class FrontierExplorer:
         grid = grid_map.grid
         xy = grid.to_world(frontiers.goals)
         allowed = np.ones(len(xy), dtype=bool)
-        if self.rejected:
-            bad = np.asarray(self.rejected)
+        if self.rejected or self.unreachable:
+            bad = np.asarray(self.rejected + self.unreachable)
             d = np.hypot(xy[:, None, 0] - bad[None, :, 0], xy[:, None, 1] - bad[None, :, 1])
             allowed = (d > self.config.blacklist_radius).all(axis=1)
         dist = np.hypot(xy[:, 0] - here[0], xy[:, 1] - here[1])
@@ -155,5 +205,5 @@ class FrontierExplorer:
             if plan is not None:
                 self.goal = (float(xy[i, 0]), float(xy[i, 1]))
                 return plan
-            self.rejected.append((float(xy[i, 0]), float(xy[i, 1])))
+            self.unreachable.append((float(xy[i, 0]), float(xy[i, 1])))
         return None
