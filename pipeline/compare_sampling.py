@@ -47,8 +47,10 @@ class CompareConfig:
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))  # every model's training, from scratch
     # The paper compares the models on navigation success and segmentation: the geometric twin runs once,
     # the affordance agent once per model; exploration would double the time and is left to --eval-tasks.
+    # The report pairs the paper's two claims: active at 40 % against random at 100 %, and the two at 100 %.
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(
-        tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance"), replays=False))  # its resolution is ours
+        tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance"), replays=False,
+        compare=("active-40/random-100", "active-100/random-100")))  # its resolution is ours
     workers: int = execution(1)
 
     def __post_init__(self) -> None:

@@ -116,6 +116,8 @@ class EvalConfig:
     costmap_every: int = 50  # the whole cost map goes to the replay at a re-plan at most this often [steps]
     costmap_window: float = 4.0  # side of the local cost map logged every step [m] (~1.2 kB raw)
     seed: int = 0  # base of every episode's env and agent seed
+    # The report only: A/B pairs of --model names, model A against model B paired over the maps (success ratio, IoU difference).
+    compare: tuple[str, ...] = selection(())
     agent: AgentConfig = field(default_factory=AgentConfig)
     workers: int = execution(1)
     ray: str = execution("")
@@ -153,6 +155,10 @@ class EvalConfig:
             problems.append(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if ray_address_problem(self.ray):
             problems.append(ray_address_problem(self.ray))
+        for pair in self.compare:
+            a, sep, b = pair.partition("/")
+            if not sep or not a or not b or "/" in b or a == b:
+                problems.append(f"compare {pair!r}: expected A/B, two different --model names")
         invalid("EvalConfig", problems)
 
     @property
@@ -711,11 +717,16 @@ def evaluate(
 
         extra = human_results(config, human)
     named = isinstance(model_path, dict)
+    if config.compare and not named:
+        raise EvaluateError("--compare A/B compares named models: give each as --model NAME=CKPT")
     paths = [str(p) for p in model_path.values()] if named else [] if model_path is None else [str(model_path)]
     if named:
         if not model_path or any(not n or not all(c.isalnum() or c in "-_.%" for c in n) for n in model_path):
             raise EvaluateError(f"model names must be non-empty letters, digits, '-', '_', '.', '%', got {list(model_path)}")
         names = tuple(model_path)
+        unknown = sorted({n for pair in config.compare for n in pair.split("/")} - set(names))
+        if unknown:
+            raise EvaluateError(f"--compare names {', '.join(unknown)}, which no --model NAME=CKPT gives (models: {', '.join(names)})")
         config = replace(config, exploration_agents=model_agents(config.exploration_agents, names),
                          navigation_agents=model_agents(config.navigation_agents, names))
     shas: list[str] = []

@@ -147,6 +147,13 @@ def test_bad_settings_are_refused_in_one_line(tmp_path):
         evaluate(EvalConfig(maps="1000"), None, tmp_path, quiet=True)
     with pytest.raises(Exception, match="no such checkpoint"):
         evaluate(EvalConfig(maps="1000"), tmp_path / "missing.pt", tmp_path, quiet=True)
+    with pytest.raises(ConfigError, match="compare 'a-b': expected A/B"):
+        EvalConfig(compare=("a-b",))
+    with pytest.raises(EvaluateError, match="--compare names c, which no --model"):
+        evaluate(EvalConfig(maps="1000", compare=("a/c",)), {"a": tmp_path / "a.pt", "b": tmp_path / "b.pt"}, tmp_path, quiet=True)
+    with pytest.raises(EvaluateError, match="named models"):
+        evaluate(EvalConfig(maps="1000", compare=("a/b",)), tmp_path / "a.pt", tmp_path, quiet=True)
+    assert not any(tmp_path.iterdir())  # refused before anything is written
 
 
 def test_two_models_run_every_affordance_agent_once_each_and_share_one_report(tmp_path, tiny_checkpoint):
@@ -155,7 +162,7 @@ def test_two_models_run_every_affordance_agent_once_each_and_share_one_report(tm
     ckpt = torch.load(tiny_checkpoint, weights_only=True)
     ckpt["model"] = build_model("unet-small").state_dict()
     torch.save(ckpt, other)
-    config = replace(TINY, replays=False)
+    config = replace(TINY, replays=False, compare=("active-40/random-20",))
     report = evaluate(config, parse_models([f"random-20={tiny_checkpoint}", f"active-40={other}"]), tmp_path, quiet=True)
     named = ("frontier+affordance[random-20]", "frontier+affordance[active-40]")
     assert set(report["exploration"]["all"]) == {"frontier", *named}
@@ -167,8 +174,9 @@ def test_two_models_run_every_affordance_agent_once_each_and_share_one_report(tm
     assert report["exploration_dense_ratio"] == first
     assert report["navigation_success_ratio"] == report["ratios"]["navigation"]["all"]["nav+affordance[random-20]"]
     md = (tmp_path / "report.md").read_text()
-    for name in (*named, "| random-20 | all |", "| active-40 | all |", "random-20 = `"):
+    for name in (*named, "| random-20 | all |", "| active-40 | all |", "random-20 = `", "| active-40 / random-20 |"):
         assert name in md
+    assert set(report["comparisons"]) == {"active-40/random-20"}  # the pair asked for, no other
     with pytest.raises(EvaluateError, match="NAME=CKPT"):
         parse_models([str(tiny_checkpoint), f"b={other}"])
 

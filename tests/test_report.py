@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -193,3 +194,51 @@ def test_the_report_is_the_same_bytes_whatever_the_order_of_its_results():
     results = [explo("frontier", 1001 + 2 * i, v, "dense") for i, v in enumerate([1e16, 1.0, -1e16])]
     reports = {json.dumps(aggregate([results[i] for i in order], CONFIG)) for order in itertools.permutations(range(3))}
     assert len(reports) == 1
+
+
+def seg(model, map_seed, tp, fp, fn, lava=(0, 0), split="dense"):
+    return {"task": "segmentation", "model": model, "map_seed": map_seed, "split": split, "frames": 4, "tp": tp, "fp": fp,
+            "fn": fn, "tn": 1000, "lava_tp": lava[0], "lava_fn": lava[1], "monster_tp": 0, "monster_fn": 0}  # fmt: skip
+
+
+def test_pooled_interval_of_a_constant_rate_is_that_rate_and_of_equal_models_their_difference_zero():
+    hits, totals = np.array([1.0, 2.0, 3.0]), np.array([4.0, 8.0, 12.0])
+    assert stats.bootstrap_pooled_interval(hits, totals, seed=0) == pytest.approx((0.25, 0.25))
+    assert stats.bootstrap_pooled_interval(hits, totals, seed=0, baseline=(hits, totals)) == (0.0, 0.0)
+    assert stats.bootstrap_pooled_interval(np.zeros(0), np.zeros(0), seed=0) is None
+    low, high = stats.bootstrap_pooled_interval(np.array([1.0, 9.0]), np.array([10.0, 10.0]), seed=0)
+    assert low < 0.5 < high and low >= 0.1 and high <= 0.9  # pooled over resampled maps: between the two maps' rates
+
+
+def test_swap_p_value_on_constructed_cases():
+    same = (np.array([3.0, 5.0, 2.0]), np.array([10.0, 10.0, 10.0]))
+    assert stats.swap_p_value(same, same, seed=0) == 1.0  # every swap leaves the difference at 0
+    better = (np.full(5, 9.0), np.full(5, 10.0))
+    worse = (np.full(5, 1.0), np.full(5, 10.0))
+    # Only no swap and swapping every map reach |0.9 - 0.1|: 2 of the 2**5 assignments.
+    assert stats.swap_p_value(better, worse, seed=0) == pytest.approx(2 / 32)
+    assert stats.swap_p_value(worse, better, seed=0) == pytest.approx(2 / 32)
+    assert stats.swap_p_value((np.zeros(0), np.zeros(0)), (np.zeros(0), np.zeros(0)), seed=0) is None
+
+
+def test_two_models_are_compared_on_the_maps_both_ran_with_intervals_and_p_values():
+    config = replace(CONFIG, compare=("a/b",))
+    results = []
+    for i, map_seed in enumerate(range(1000, 1006)):
+        results += [seg("a", map_seed, 80, 10, 10, lava=(40, 10)), seg("b", map_seed, 50, 25, 25, lava=(40, 10))]
+        for run in range(2):  # a reaches on every map, b on none
+            results += [nav("nav+affordance[a]", map_seed, True, run=run), nav("nav+affordance[b]", map_seed, False, run=run)]
+    results.append(seg("a", 1009, 0, 0, 100))  # a map only a ran: left out of the paired figures
+    row = aggregate(results, config)["comparisons"]["a/b"]
+    assert row["navigation_success_ratio"] is None  # b succeeds nowhere: a ratio over 0 is null
+    assert row["iou_difference"] == pytest.approx(0.8 - 0.5)
+    assert row["iou_difference_ci95"] == pytest.approx([0.3, 0.3])  # the same counts on every map
+    assert row["iou_difference_p_value"] == pytest.approx(2 / 64)
+    # Lava: the same hits and misses, but b's false alarms are 2.5x a's.
+    assert row["iou_lava_difference"] == pytest.approx(40 / 60 - 40 / 75, abs=1e-4)
+    results += [nav("nav+affordance[b]", 1000, True, run=2)]
+    row = aggregate(results, config)["comparisons"]["a/b"]
+    assert row["navigation_success_ratio"] == pytest.approx(1.0 / (1 / 13))
+    assert 0 < row["navigation_success_ratio_p_value"] <= 2 / 64
+    md = write_markdown(aggregate(results, config) | {"config": {}})
+    assert "| a / b | 13.00 " in md and "| 0.300 [0.300, 0.300], p = 0.031 |" in md

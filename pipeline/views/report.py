@@ -12,7 +12,7 @@ Keys of the report (all numbers are plain JSON):
   per cause, :func:`failure_cause`).
 - ``segmentation[split]``: IoU, precision, recall of the non-navigable class, frames; and per hazard
   (lava, monster) ``iou_<kind>`` (its pixels' hits over hits, misses and every false alarm), ``recall_<kind>``
-  and ``<kind>_pixels``.
+  and ``<kind>_pixels``. An IoU is pooled over the maps' pixels; its interval resamples maps.
 - ``ratios[task][split]``: each affordance agent over its geometric twin
   (``ratios[task + "_vs_depth"]``: over the depth-image geometric agent); the
   headline ratios ``exploration_dense_ratio``, ``exploration_sparse_ratio``
@@ -23,6 +23,12 @@ Keys of the report (all numbers are plain JSON):
 - Several models (agents named ``agent[model]``): ratios are per named agent, the
   headline ratios and ``segmentation`` are the first model's, and
   ``segmentation_by_model[model][split]`` holds every model's.
+- ``comparisons["A/B"]`` (one per ``compare`` pair of the config): model A against
+  model B on the maps both ran, ``navigation_success_ratio`` (``nav+affordance[A]``
+  over ``nav+affordance[B]``, all maps) and ``iou_difference``,
+  ``iou_<kind>_difference`` (A's segmentation IoU minus B's), each with its
+  interval and p-value (for an IoU, the permutation swaps the two models' counts
+  on each map).
 
 Beside every mean and rate ``<figure>`` sits ``<figure>_ci95: [low, high]``, its
 95% interval (:mod:`~l2m.pipeline.views.stats`: Wilson for rates, a percentile
@@ -259,6 +265,19 @@ HEADLINES = {  # top-level key -> (ratios table, split, agent)
 }
 
 
+def _iou_counts(rs: list[dict], kind: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Per segmentation result (one per map): the hits and the total of an IoU, of the non-navigable
+    class (``kind`` "") or of one hazard (its own hits and misses, every false alarm)."""
+    if not kind:
+        return np.array([r["tp"] for r in rs], float), np.array([r["tp"] + r["fp"] + r["fn"] for r in rs], float)
+    return np.array([r[f"{kind}_tp"] for r in rs], float), np.array([r[f"{kind}_tp"] + r[f"{kind}_fn"] + r["fp"] for r in rs], float)
+
+
+def _iou_kinds(rs: list[dict]) -> list[str]:
+    """"" (the non-navigable class) and every hazard the results count."""
+    return [""] + [kind for kind in HAZARDS if rs and all(f"{kind}_tp" in r for r in rs)]
+
+
 def _segmentation(results: list[dict], model: str = "") -> dict:
     out = {}
     for split in SPLITS:
@@ -266,20 +285,52 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
         if not rs:
             continue
         tp, fp, fn = (sum(r[k] for r in rs) for k in ("tp", "fp", "fn"))
-        out[split] = {
+        out[split] = {  # and iou, iou_<kind> with their intervals, below
             "frames": sum(r["frames"] for r in rs),
             "maps": len(rs),
-            "iou": _ratio(tp, tp + fp + fn),
             "precision": _ratio(tp, tp + fp),
             "recall": _ratio(tp, tp + fn),
         }
-        for kind in HAZARDS:
-            # One hazard against the navigable pixels: its own hits and misses, every false alarm.
-            if all(f"{kind}_tp" in r for r in rs):
+        for kind in _iou_kinds(rs):
+            key = f"iou_{kind}" if kind else "iou"
+            hits, totals = _iou_counts(rs, kind)
+            out[split][key] = _ratio(hits.sum(), totals.sum())
+            out[split][f"{key}_ci95"] = _round_interval(stats.bootstrap_pooled_interval(hits, totals, stats.seed_of(f"segmentation/{model}/{split}/{key}")))
+            if kind:
                 ktp, kfn = (sum(r[f"{kind}_{k}"] for r in rs) for k in ("tp", "fn"))
-                out[split][f"iou_{kind}"] = _ratio(ktp, ktp + kfn + fp)
                 out[split][f"recall_{kind}"] = _ratio(ktp, ktp + kfn)
                 out[split][f"{kind}_pixels"] = ktp + kfn
+    return out
+
+
+def _comparisons(results: list[dict], config) -> dict[str, dict]:
+    """Each ``A/B`` of ``config.compare``: model A against model B on the maps both ran (all of them).
+
+    Navigation: the success rate (at the headline damage budget) of ``nav+affordance[A]`` over that of
+    ``nav+affordance[B]``, with its bootstrap interval and sign-flip p as every ratio of the report.
+    Segmentation: A's IoU minus B's, of the non-navigable class and of each hazard, with the
+    bootstrap interval of the difference and the swap permutation p (:mod:`~l2m.pipeline.views.stats`).
+    """
+    budget = config.navigation_max_damage
+    out: dict[str, dict] = {}
+    for pair in getattr(config, "compare", ()):
+        a, b = pair.split("/")
+        nav = _paired_ratio(results, "navigation", "all", f"nav+affordance[{a}]", f"nav+affordance[{b}]", lambda r: float(_success(r, budget)))
+        row: dict[str, Any] = {"navigation_success_ratio": nav["ratio"], "navigation_success_ratio_ci95": nav["ci95"],
+                               "navigation_success_ratio_p_value": nav["p_value"]}
+        seg = {m: {r["map_seed"]: r for r in results if r["task"] == "segmentation" and r.get("model", "") == m} for m in (a, b)}
+        maps = sorted(set(seg[a]) & set(seg[b]))
+        mine, theirs = [seg[a][m] for m in maps], [seg[b][m] for m in maps]
+        for kind in _iou_kinds(mine) if maps else []:
+            key = f"iou_{kind}_difference" if kind else "iou_difference"
+            ours, base = _iou_counts(mine, kind), _iou_counts(theirs, kind)
+            if ours[1].sum() <= 0 or base[1].sum() <= 0:
+                continue
+            seed = stats.seed_of(f"compare/{pair}/{key}")
+            row[key] = round(float(ours[0].sum() / ours[1].sum() - base[0].sum() / base[1].sum()), 4)
+            row[f"{key}_ci95"] = _round_interval(stats.bootstrap_pooled_interval(*ours, seed, baseline=base))
+            row[f"{key}_p_value"] = _round_interval([stats.swap_p_value(ours, base, seed)], 6)[0]
+        out[pair] = row
     return out
 
 
@@ -311,6 +362,8 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
         report[key], report[f"{key}_ci95"], report[f"{key}_p_value"] = (row.get(agent), row.get(f"{agent}_ci95"), row.get(f"{agent}_p_value"))
     if any(models):
         report["segmentation_by_model"] = {m: _segmentation(results, m) for m in models}
+    if getattr(config, "compare", ()):
+        report["comparisons"] = _comparisons(results, config)
     return report
 
 
@@ -341,12 +394,16 @@ def _with_ci(row: dict, key: str, digits: int = 2) -> str:
     return f"{_fmt(row[key], digits)} {_ci(row.get(key + '_ci95'), digits)}"
 
 
+def _figure_cell(row: dict, key: str, digits: int = 2) -> str:
+    """``value [low, high], p = ...`` of a figure with its ``_ci95`` and ``_p_value`` beside it; "n/a" without it."""
+    if row.get(key) is None:
+        return "n/a"
+    p = _p(row.get(key + "_p_value"))
+    return f"{_fmt(row[key], digits)} {_ci(row.get(key + '_ci95'), digits)}, p {p if p.startswith('<') else '= ' + p}"
+
+
 def _ratio_cell(ratios: dict, split: str, agent: str) -> str:
-    if agent not in ratios.get(split, {}):
-        return ""
-    row = ratios[split]
-    p = _p(row[agent + "_p_value"])
-    return f"{_fmt(row[agent])} {_ci(row[agent + '_ci95'])}, p {p if p.startswith('<') else '= ' + p}"
+    return _figure_cell(ratios[split], agent) if agent in ratios.get(split, {}) else ""
 
 
 def write_markdown(report: dict[str, Any]) -> str:
@@ -369,7 +426,7 @@ def write_markdown(report: dict[str, Any]) -> str:
             lines.append(f"| `{key}` | {_fmt(report.get(key))} | {_ci(report.get(key + '_ci95'))} | {_p(report.get(key + '_p_value'))} |")
     seg = report["segmentation"].get("all")
     if seg:
-        lines.append(f"| segmentation IoU (non-navigable) | {_fmt(seg['iou'], 3)} | | |")
+        lines.append(f"| segmentation IoU (non-navigable) | {_fmt(seg['iou'], 3)} | {_ci(seg.get('iou_ci95'), 3)} | |")
     lines.append("")
     ratios = report["ratios"]
     if any(report["exploration"].values()):
@@ -412,15 +469,30 @@ def write_markdown(report: dict[str, Any]) -> str:
         lines += [
             "IoU of one hazard counts its own pixels' hits and misses and every false alarm on navigable pixels.",
             "",
-            "| model | split | maps | frames | IoU | precision | recall | IoU lava (recall) | IoU monster (recall) |",
+            "| model | split | maps | frames | IoU [95% CI] | precision | recall | IoU lava [95% CI] (recall) | IoU monster [95% CI] (recall) |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for model, rows in report.get("segmentation_by_model", {"": report["segmentation"]}).items():
             for split, row in rows.items():
-                kinds = " | ".join(f"{_fmt(row.get(f'iou_{k}'), 3)} ({_fmt(row.get(f'recall_{k}'), 3)})" for k in HAZARDS)
+                kinds = " | ".join(f"{_fmt(row.get(f'iou_{k}'), 3)} {_ci(row.get(f'iou_{k}_ci95'), 3)} ({_fmt(row.get(f'recall_{k}'), 3)})" for k in HAZARDS)
                 lines.append(
-                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_fmt(row['iou'], 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} | {kinds} |"
+                    f"| {model or '-'} | {split} | {row['maps']} | {row['frames']} | {_with_ci(row, 'iou', 3)} | {_fmt(row['precision'], 3)} | {_fmt(row['recall'], 3)} | {kinds} |"
                 )
+        lines.append("")
+    if report.get("comparisons"):
+        lines += ["## Models compared, paired over the same maps", ""]
+        lines += [
+            "A / B: navigation success (all maps, at the headline damage budget) of `nav+affordance[A]` over "
+            "`nav+affordance[B]`; segmentation IoU of A minus B (all maps; p: the two models' counts swapped per map).",
+            "",
+            "| A / B | success ratio [95% CI], p | IoU non-navigable A − B [95% CI], p | IoU lava A − B [95% CI], p | IoU monster A − B [95% CI], p |",
+            "|---|---|---|---|---|",
+        ]
+        for pair, row in report["comparisons"].items():
+            cells = [_figure_cell(row, "navigation_success_ratio")] + [
+                _figure_cell(row, f"iou_{k}_difference" if k else "iou_difference", 3) for k in ("",) + HAZARDS
+            ]
+            lines.append(f"| {pair.replace('/', ' / ')} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 

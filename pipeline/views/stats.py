@@ -14,6 +14,12 @@
   sign; the p-value is the share of sign assignments whose mean difference is at
   least as far from 0 as the observed one (two-sided). Exact up to
   ``EXACT_MAPS`` maps, seeded Monte Carlo above.
+- :func:`bootstrap_pooled_interval`, :func:`swap_p_value`: the same two for a
+  *pooled* rate such as an IoU, sum of hits over sum of totals across maps (a
+  map with more hazard pixels weighs more, as in the pooled figure itself), and
+  for the difference of two models' pooled rates on the same maps. The
+  permutation swaps the two models' counts on a map, the pooled analogue of
+  flipping the sign of its difference.
 
 Every resampling draws from a generator seeded by the caller's ``seed``, so a
 report is the same bytes every time it is computed from the same results.
@@ -113,6 +119,18 @@ def bootstrap_ratio_interval(
     return (low if math.isfinite(low) else None, high if math.isfinite(high) else None)
 
 
+def _assignments(n: int, seed: int, resamples: int) -> tuple[np.ndarray, bool]:
+    """(k, n) +-1 per map of a permutation test: all 2**n for n <= EXACT_MAPS (exact), else ``resamples`` seeded draws."""
+    if n <= EXACT_MAPS:
+        return 1.0 - 2.0 * ((np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1), True
+    return np.where(np.random.default_rng(seed).random((resamples, n)) < 0.5, -1.0, 1.0), False
+
+
+def _p_from(extreme: np.ndarray, exact: bool) -> float:
+    """Share of assignments at least as extreme as the observed; a Monte Carlo one counts the observed, so p > 0."""
+    return float(extreme.mean()) if exact else float((1 + extreme.sum()) / (1 + extreme.size))
+
+
 def sign_flip_p_value(differences: np.ndarray, seed: int, resamples: int = RESAMPLES) -> float | None:
     """Two-sided p-value of the paired sign-flip permutation test of mean(differences) == 0.
 
@@ -122,15 +140,58 @@ def sign_flip_p_value(differences: np.ndarray, seed: int, resamples: int = RESAM
     observed one counted, so p is never 0. ``None`` without maps.
     """
     d = np.asarray(differences, dtype=np.float64)
-    n = d.size
-    if n == 0:
+    if d.size == 0:
         return None
     observed = abs(d.mean())
     tolerance = 1e-12 * max(1.0, float(np.abs(d).max()))  # equal means must count as "at least as far"
-    if n <= EXACT_MAPS:
-        signs = 1.0 - 2.0 * ((np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1)  # (2**n, n) every assignment
-        extreme = np.abs(signs @ d / n) >= observed - tolerance
-        return float(extreme.mean())
-    signs = np.where(np.random.default_rng(seed).random((resamples, n)) < 0.5, -1.0, 1.0)
-    extreme = np.abs(signs @ d / n) >= observed - tolerance
-    return float((1 + extreme.sum()) / (1 + resamples))
+    signs, exact = _assignments(d.size, seed, resamples)
+    return _p_from(np.abs(signs @ d / d.size) >= observed - tolerance, exact)
+
+
+def _pooled(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """sum(num) / sum(den) along the last axis; NaN where the total is 0."""
+    total = den.sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(total > 0, num.sum(axis=-1) / np.where(total > 0, total, 1.0), np.nan)
+
+
+def bootstrap_pooled_interval(
+    hits: np.ndarray, totals: np.ndarray, seed: int, baseline: tuple[np.ndarray, np.ndarray] | None = None, resamples: int = RESAMPLES
+) -> tuple[float, float] | None:
+    """95% percentile interval of the pooled rate sum(hits) / sum(totals), one value of each per map, resampling maps.
+
+    With ``baseline = (hits_b, totals_b)`` of another model on the same maps: the interval of the
+    difference of the two pooled rates (the same maps resampled for both). Resamples whose total is 0
+    have no rate and are left out; ``None`` when none is left.
+    """
+    hits, totals = np.asarray(hits, np.float64), np.asarray(totals, np.float64)
+    if hits.size == 0:
+        return None
+    weights = _map_weights(hits.size, seed, resamples)
+    values = _pooled(weights * hits, weights * totals)
+    if baseline is not None:
+        values = values - _pooled(weights * np.asarray(baseline[0], np.float64), weights * np.asarray(baseline[1], np.float64))
+    values = values[~np.isnan(values)]
+    if values.size == 0:
+        return None
+    low, high = np.percentile(values, [2.5, 97.5])
+    return (float(low), float(high))
+
+
+def swap_p_value(
+    a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], seed: int, resamples: int = RESAMPLES
+) -> float | None:
+    """Two-sided p-value that two models' pooled rates are equal: ``a`` and ``b`` are (hits, totals), one value
+    per map, the same maps. Under the null the two models' counts on a map are exchangeable; each
+    assignment swaps them on some maps, and p is the share whose |difference of pooled rates| is at least
+    the observed one (exact up to EXACT_MAPS maps, as :func:`sign_flip_p_value`). ``None`` without maps
+    or without a rate."""
+    (ah, at), (bh, bt) = (tuple(np.asarray(v, np.float64) for v in pair) for pair in (a, b))
+    if ah.size == 0 or at.sum() <= 0 or bt.sum() <= 0:
+        return None
+    signs, exact = _assignments(ah.size, seed, resamples)
+    keep = signs > 0
+    mine = _pooled(np.where(keep, ah, bh), np.where(keep, at, bt))
+    theirs = _pooled(np.where(keep, bh, ah), np.where(keep, bt, at))
+    observed = abs(ah.sum() / at.sum() - bh.sum() / bt.sum())
+    return _p_from(np.abs(mine - theirs) >= observed - 1e-12, exact)
