@@ -145,7 +145,7 @@ def compare_sampling(
     *,
     config: CompareConfig,
 ) -> None:
-    """The paper's comparison: random at 20 % and 100 % of a budget, active at 40 % and 100 %, in one report."""
+    """The paper's comparison: random at 20 % and 100 % of a budget, active at 40 % and 100 % (and random at 40 %, active-40's equal-frames control), in one report."""
     from l2m.pipeline.compare_sampling import compare_sampling as run_compare
 
     run_compare(config, out, quiet=quiet)

@@ -4,13 +4,16 @@
 
 The paper's budget is 100k frames: a seed model on 20k random frames, then 4
 active rounds of 20k, against a model on 100k random frames. At ``scale`` S the
-budget is ``S * 100_000`` frames and four models are built from two loops
+budget is ``S * 100_000`` frames and five models are built from three loops
 (:mod:`l2m.pipeline.loop`):
 
 - ``DIR/active``: the seed round (random, 20 %) and 4 active rounds of 20 % each;
   its round 0 is ``random-20``, round 1 ``active-40``, round 4 ``active-100``.
 - ``DIR/random``: one round of random walks with the whole budget, ``random-100``
   (the same walk seeds as the seed round, so its first 20 % are those walks).
+- ``DIR/random-40``: one round of random walks with 40 %, ``random-40``. The paper
+  has no such model; it is the equal-frames control of ``active-40``, without
+  which "active at 40 % beats random" cannot be told from "more frames help".
 
 Every model is trained with the same TrainConfig, from scratch. Then
 :func:`l2m.pipeline.evaluate.evaluate` runs the full navigation protocol and the
@@ -47,10 +50,10 @@ class CompareConfig:
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))  # every model's training, from scratch
     # The paper compares the models on navigation success and segmentation: the geometric twin runs once,
     # the affordance agent once per model; exploration would double the time and is left to --eval-tasks.
-    # The report pairs the paper's two claims: active at 40 % against random at 100 %, and the two at 100 %.
+    # The report pairs active and random at equal frames (40 %, 100 %) and the paper's claim, active at 40 % against random at 100 %.
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(
         tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance"), replays=False,
-        compare=("active-40/random-100", "active-100/random-100")))  # its resolution is ours
+        compare=("active-40/random-40", "active-100/random-100", "active-40/random-100")))  # its resolution is ours
     workers: int = execution(1)
 
     def __post_init__(self) -> None:
@@ -68,15 +71,16 @@ class CompareConfig:
         fifth = max(1, self.budget // 5)
         base = LoopConfig(maps=self.maps, resolution=self.resolution, seed=self.seed, train=self.train, workers=self.workers,
                           frames_per_round=fifth, seed_frames=fifth, rounds=ROUNDS)
-        return {"active": base, "random": replace(base, rounds=0, seed_frames=5 * fifth)}
+        return {"active": base, "random": replace(base, rounds=0, seed_frames=5 * fifth), "random-40": replace(base, rounds=0, seed_frames=2 * fifth)}
 
 
 def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool = False) -> dict:
-    """Build the four models and evaluate them in one report; returns the report (with ``loops``: both loop.json)."""
+    """Build the five models and evaluate them in one report; returns the report (with ``loops``: every loop.json)."""
     out = Path(out_dir)
     loops = {name: loop(cfg, out / name, quiet=quiet) for name, cfg in config.loops().items()}
     models = {
         "random-20": str(checkpoint(out / "active", 0)),
+        "random-40": str(checkpoint(out / "random-40", 0)),
         "active-40": str(checkpoint(out / "active", 1)),
         "random-100": str(checkpoint(out / "random", 0)),
         "active-100": str(checkpoint(out / "active", ROUNDS)),

@@ -80,13 +80,15 @@ def test_a_loop_directory_is_refused_to_another_configuration_and_bad_settings_i
         loop(TINY, tmp_path, quiet=True)
 
 
-def test_the_comparison_builds_the_papers_four_budgets():
+def test_the_comparison_builds_the_papers_four_budgets_and_random_at_40_percent():
     from l2m.pipeline.compare_sampling import CompareConfig
 
     loops = CompareConfig(scale=0.01).loops()  # 1k frames
     active, random = loops["active"], loops["random"]
     assert [active.budget(k) for k in range(active.rounds + 1)] == [200] * 5  # random 20 %, then 4 x 20 % active
     assert random.rounds == 0 and random.budget(0) == 1000  # random 100 %
-    assert random.seed == active.seed and random.maps == active.maps and random.train == active.train
+    assert loops["random-40"].rounds == 0 and loops["random-40"].budget(0) == 400  # active-40's equal-frames control
+    for other in (random, loops["random-40"]):
+        assert other.seed == active.seed and other.maps == active.maps and other.train == active.train
     with pytest.raises(ConfigError, match="scale"):
         CompareConfig(scale=0.0)
