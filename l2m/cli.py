@@ -149,7 +149,8 @@ def compare_sampling(
     from l2m.pipeline.compare_sampling import compare_sampling as run_compare
 
     run_compare(config, out, quiet=quiet)
-    typer.echo(f"wrote {out / 'eval' / 'report.md'} ({config.budget} frames budget)")
+    where = out / "eval" if config.replicates == 1 else out / "pooled"
+    typer.echo(f"wrote {where / 'report.md'} ({config.budget} frames budget, {config.replicates} replicate(s))")
 
 
 MODEL_HELP = "; or NAME=CKPT, repeated: several models side by side, the first is the headline's"

@@ -21,6 +21,16 @@ segmentation task on the test maps (``nav+affordance`` once per model, its twin
 ``nav`` once; no replays unless asked) into ``DIR/eval`` (report.md, report.json, the plots), with
 ``random-20`` first (the headline ratios are its). Everything resumes: the loops
 and the evaluation skip what is finished.
+
+One such comparison trains each model once, and at a small budget a model's
+quality swings from one training run to the next (docs/design.md §10). With
+``replicates`` R > 1 the whole comparison is repeated R times, replicate r
+walking with ``seed + r`` and training with ``train.seed + r``: replicate 0 in
+``DIR`` itself, replicate r in ``DIR/replicate-r``, and ``DIR/pooled`` holds one
+report over every replicate's episodes (the agents that use no model, the same
+episodes in every replicate, counted once) with a table per replicate, so the
+spread between replicates, which the pooled intervals (over maps) leave out,
+is in view.
 """
 
 from __future__ import annotations
@@ -30,9 +40,9 @@ from pathlib import Path
 
 from l2m.errors import invalid
 
-from .evaluate import EvalConfig, evaluate
+from .evaluate import EvalConfig, Evaluation, base_agent, run_evaluation, write_report
 from .loop import LoopConfig, checkpoint, loop
-from .stage import execution
+from .stage import execution, selection
 from .train_config import TrainConfig
 
 PAPER_BUDGET = 100_000  # frames of the paper's comparison
@@ -46,7 +56,8 @@ class CompareConfig:
     scale: float = 0.05  # budget = scale * 100k frames (0.05: 5k frames; see the README for the time it takes)
     maps: str = "train"  # maps the walks sample
     resolution: str = "96x72"  # camera image WxH [px], of the walks and of the evaluation
-    seed: int = 0  # base seed of both loops' walks
+    seed: int = 0  # base seed of the loops' walks
+    replicates: int = selection(1)  # whole comparisons, replicate r with walk seed + r and train seed + r; > 1 adds DIR/pooled
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=5))  # every model's training, from scratch
     # The paper compares the models on navigation success and segmentation: the geometric twin runs once,
     # the affordance agent once per model; exploration would double the time and is left to --eval-tasks.
@@ -60,6 +71,8 @@ class CompareConfig:
         problems = []
         if not 0 < self.scale <= 1 or round(self.scale * PAPER_BUDGET) < 5:
             problems.append(f"scale must be in (0, 1] and give >= 5 frames, got {self.scale}")
+        if self.replicates < 1:
+            problems.append(f"replicates must be >= 1, got {self.replicates}")
         invalid("compare config", problems)
 
     @property
@@ -67,23 +80,72 @@ class CompareConfig:
         """The whole budget [frames]; a fifth of it per round."""
         return round(self.scale * PAPER_BUDGET)
 
-    def loops(self) -> dict[str, LoopConfig]:
+    def loops(self, replicate: int = 0) -> dict[str, LoopConfig]:
+        """The loops of one replicate, by directory name."""
         fifth = max(1, self.budget // 5)
-        base = LoopConfig(maps=self.maps, resolution=self.resolution, seed=self.seed, train=self.train, workers=self.workers,
+        train = replace(self.train, seed=self.train.seed + replicate)
+        base = LoopConfig(maps=self.maps, resolution=self.resolution, seed=self.seed + replicate, train=train, workers=self.workers,
                           frames_per_round=fifth, seed_frames=fifth, rounds=ROUNDS)
         return {"active": base, "random": replace(base, rounds=0, seed_frames=5 * fifth), "random-40": replace(base, rounds=0, seed_frames=2 * fifth)}
 
 
+def replicate_dir(out: Path, replicate: int) -> Path:
+    """Replicate 0 is ``DIR`` itself (the layout of a single comparison), replicate r >= 1 ``DIR/replicate-r``."""
+    return out if replicate == 0 else out / f"replicate-{replicate}"
+
+
 def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool = False) -> dict:
-    """Build the five models and evaluate them in one report; returns the report (with ``loops``: every loop.json)."""
+    """Build the five models and evaluate them in one report, per replicate, and pool the replicates;
+    returns the last report written (with ``loops``: every replicate's loop.json, by loop name)."""
     out = Path(out_dir)
-    loops = {name: loop(cfg, out / name, quiet=quiet) for name, cfg in config.loops().items()}
-    models = {
-        "random-20": str(checkpoint(out / "active", 0)),
-        "random-40": str(checkpoint(out / "random-40", 0)),
-        "active-40": str(checkpoint(out / "active", 1)),
-        "random-100": str(checkpoint(out / "random", 0)),
-        "active-100": str(checkpoint(out / "active", ROUNDS)),
-    }
-    report = evaluate(replace(config.eval, resolution=config.resolution, workers=config.workers), models, out / "eval", quiet=quiet)
+    eval_config = replace(config.eval, resolution=config.resolution, workers=config.workers)
+    evaluations, reports, loops = [], [], []
+    for r in range(config.replicates):
+        where = replicate_dir(out, r)
+        loops.append({name: loop(cfg, where / name, quiet=quiet) for name, cfg in config.loops(r).items()})
+        models = {
+            "random-20": str(checkpoint(where / "active", 0)),
+            "random-40": str(checkpoint(where / "random-40", 0)),
+            "active-40": str(checkpoint(where / "active", 1)),
+            "random-100": str(checkpoint(where / "random", 0)),
+            "active-100": str(checkpoint(where / "active", ROUNDS)),
+        }
+        evaluations.append(run_evaluation(eval_config, models, where / "eval", quiet=quiet))
+        reports.append(write_report(evaluations[-1], where / "eval"))
+    if config.replicates == 1:
+        return reports[0] | {"loops": loops}
+    summary = [replicate_summary(r, config.seed + r, report, loops[r]) for r, report in enumerate(reports)]
+    report = write_report(pooled(evaluations), out / "pooled", extra={"replicates": summary})
     return report | {"loops": loops}
+
+
+def pooled(evaluations: list[Evaluation]) -> Evaluation:
+    """One evaluation of every replicate's episodes. An agent that uses no model ran the same episodes (seeds,
+    maps, config) in every replicate: its results are taken once, from the first, not counted R times."""
+    first = evaluations[0]
+    uses_model = lambda r: r["task"] == "segmentation" or base_agent(r.get("agent", "")).endswith("+affordance")  # noqa: E731
+    results = list(first.results) + [r for e in evaluations[1:] for r in e.results if uses_model(r)]
+    by_name = lambda field: {name: [getattr(e, field)[name] for e in evaluations] for name in getattr(first, field)}  # noqa: E731
+    samples = {  # each replicate trained its own model of each name: the mean of theirs
+        agent: row | {"samples": round(sum(e.samples[agent]["samples"] or 0 for e in evaluations) / len(evaluations)),
+                      "unit": f"{row['unit']} (mean of {len(evaluations)} replicates' models)"}
+        for agent, row in first.samples.items()
+    }
+    return Evaluation(first.config, results, by_name("model"), by_name("model_sha256"), first.rl_paths, samples)
+
+
+def replicate_summary(replicate: int, seed: int, report: dict, loops: dict[str, dict]) -> dict:
+    """One replicate's figures for the pooled report: each model's navigation success and IoU, its
+    comparisons, and the active loop's hazard-walk fraction per round."""
+    navigation = report["navigation"].get("all", {})
+    segmentation = report.get("segmentation_by_model", {})
+    models = {}
+    for name, rows in segmentation.items():
+        nav = navigation.get(f"nav+affordance[{name}]", {})
+        seg = rows.get("all", {})
+        models[name] = {"success_rate": nav.get("success_rate"), "success_rate_ci95": nav.get("success_rate_ci95"),
+                        "iou": seg.get("iou"), "iou_ci95": seg.get("iou_ci95")} | {
+                        f"iou_{k}": seg.get(f"iou_{k}") for k in ("lava", "monster")}
+    hazard = [row["hazard_walk_fraction"] for row in loops["active"]["rounds"]]
+    return {"replicate": replicate, "seed": seed, "models": models, "comparisons": report.get("comparisons", {}),
+            "active_hazard_walk_fraction": hazard, "random_hazard_walk_fraction": loops["random"]["rounds"][0]["hazard_walk_fraction"]}

@@ -677,6 +677,18 @@ def plan_units(
     return units
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """A finished evaluation: every unit's result and what they ran with, what :func:`write_report` reads."""
+
+    config: EvalConfig  # with the affordance agents named per model
+    results: list[dict[str, Any]]  # the units' and the human rows
+    model: Any  # the checkpoint path, {name: path}, or None
+    model_sha256: Any
+    rl_paths: dict[str, str]
+    samples: dict[str, dict]  # what each agent's learned part consumed (:func:`learned_samples`)
+
+
 def evaluate(
     config: EvalConfig,
     model_path: str | Path | dict[str, str | Path] | None,
@@ -688,6 +700,42 @@ def evaluate(
     rl_models: tuple[str | Path, ...] = (),
 ) -> dict[str, Any]:
     """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
+    (:func:`run_evaluation`, then :func:`write_report`; the arguments are the former's.)"""
+    evaluation = run_evaluation(config, model_path, out_dir, quiet=quiet, live=live, human=human, rl_models=rl_models)
+    return write_report(evaluation, out_dir)
+
+
+def write_report(evaluation: Evaluation, out_dir: str | Path, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """report.json (the report, :mod:`~l2m.pipeline.views.report`, with ``extra`` merged in), report.md and
+    the plots of ``evaluation`` into ``out_dir``; returns the report."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config = evaluation.config
+    report = aggregate(evaluation.results, config)
+    report["model"] = evaluation.model
+    report["rl_models"] = evaluation.rl_paths
+    report["samples"] = evaluation.samples
+    report["config"] = config.to_json()
+    report["recipe"] = {"stage": "evaluate", "result_version": RESULT_VERSION, "model_sha256": evaluation.model_sha256, "config": config.to_json()}
+    report |= extra or {}
+    write_json_atomic(out / "report.json", report)
+    write_plots(report, out)
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text(write_markdown(report))
+    return report
+
+
+def run_evaluation(
+    config: EvalConfig,
+    model_path: str | Path | dict[str, str | Path] | None,
+    out_dir: str | Path,
+    *,
+    quiet: bool = False,
+    live: str | None = None,
+    human: str | Path | None = None,
+    rl_models: tuple[str | Path, ...] = (),
+) -> Evaluation:
+    """Run (or resume) every unit of the evaluation; returns their results (no report: :func:`write_report`).
 
     ``model_path``: one checkpoint, or ``{name: checkpoint}`` (ordered; the first gives the headline ratios).
     live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
@@ -775,14 +823,4 @@ def evaluate(
             torch.set_num_threads(threads)
     if failed:
         raise EvaluateError(f"{len(failed)} of {len(units)} units failed after retries (the others are saved; run again to redo them): {'; '.join(failed)}")
-    report = aggregate(results + extra, config)
-    report["model"] = model
-    report["rl_models"] = rl_paths
-    report["samples"] = learned_samples(config, checkpoints, rl_paths)
-    report["config"] = config.to_json()
-    report["recipe"] = {"stage": "evaluate", "result_version": RESULT_VERSION, "model_sha256": model_sha256, "config": config.to_json()}
-    write_json_atomic(out / "report.json", report)
-    write_plots(report, out)
-    with atomic_path(out / "report.md") as tmp:
-        tmp.write_text(write_markdown(report))
-    return report
+    return Evaluation(config, results + extra, model, model_sha256, rl_paths, learned_samples(config, checkpoints, rl_paths))

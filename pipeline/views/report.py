@@ -410,7 +410,8 @@ def write_markdown(report: dict[str, Any]) -> str:
     """report.md: the headline ratios with their intervals and p-values, then a table per task."""
     lines = ["# Evaluation report", ""]
     if isinstance(report.get("model"), dict):
-        lines += ["Models (the headline is the first's): " + ", ".join(f"{n} = `{p}`" for n, p in report["model"].items()), ""]
+        paths = {n: ", ".join(f"`{q}`" for q in (p if isinstance(p, list) else [p])) for n, p in report["model"].items()}  # a list: one per replicate
+        lines += ["Models (the headline is the first's): " + ", ".join(f"{n} = {p}" for n, p in paths.items()), ""]
     elif report.get("model"):
         lines += [f"Model: `{report['model']}`", ""]
     maps = report["maps"]
@@ -488,13 +489,45 @@ def write_markdown(report: dict[str, Any]) -> str:
             "| A / B | success ratio [95% CI], p | IoU non-navigable A − B [95% CI], p | IoU lava A − B [95% CI], p | IoU monster A − B [95% CI], p |",
             "|---|---|---|---|---|",
         ]
-        for pair, row in report["comparisons"].items():
-            cells = [_figure_cell(row, "navigation_success_ratio")] + [
-                _figure_cell(row, f"iou_{k}_difference" if k else "iou_difference", 3) for k in ("",) + HAZARDS
-            ]
-            lines.append(f"| {pair.replace('/', ' / ')} | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += [_comparison_row(pair, row) for pair, row in report["comparisons"].items()] + [""]
+    if report.get("replicates"):
+        lines += _replicate_tables(report["replicates"])
     return "\n".join(lines)
+
+
+def _comparison_row(pair: str, row: dict, first: str = "") -> str:
+    cells = [_figure_cell(row, "navigation_success_ratio")] + [
+        _figure_cell(row, f"iou_{k}_difference" if k else "iou_difference", 3) for k in ("",) + HAZARDS
+    ]
+    return f"| {first}{pair.replace('/', ' / ')} | " + " | ".join(cells) + " |"
+
+
+def _replicate_tables(replicates: list[dict]) -> list[str]:
+    """The pooled report's per-replicate tables (compare-sampling with replicates > 1)."""
+    lines = ["## Replicates", ""]
+    lines += [
+        "The tables above pool every replicate's episodes; their intervals resample maps only. Each replicate below "
+        "walked and trained with its own seeds: the spread between them is the sampling and training noise that the "
+        "pooled intervals leave out.",
+        "",
+    ]
+    header = " | ".join(f"replicate {r['replicate']} (seed {r['seed']}): success [95% CI]; IoU, lava, monster" for r in replicates)
+    lines += [f"| model | {header} |", "|---" * (len(replicates) + 1) + "|"]
+    for name in replicates[0]["models"]:
+        cells = []
+        for r in replicates:
+            m = r["models"].get(name, {})
+            cells.append(f"{_with_ci(m, 'success_rate')}; {_fmt(m.get('iou'), 3)}, {_fmt(m.get('iou_lava'), 3)}, {_fmt(m.get('iou_monster'), 3)}" if m else "n/a")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "| replicate | A / B | success ratio [95% CI], p | IoU non-navigable A − B [95% CI], p | IoU lava A − B [95% CI], p | IoU monster A − B [95% CI], p |",
+              "|---|---|---|---|---|---|"]
+    for r in replicates:
+        lines += [_comparison_row(pair, row, first=f"{r['replicate']} | ") for pair, row in r["comparisons"].items()]
+    lines += ["", "| replicate | hazard-walk fraction of the active rounds | of the random-100 walks |", "|---|---|---|"]
+    for r in replicates:
+        active = ", ".join(f"{v:.2f}" for v in r["active_hazard_walk_fraction"][1:])  # round 0 is random
+        lines.append(f"| {r['replicate']} | {active} | {r['random_hazard_walk_fraction']:.2f} |")
+    return lines + [""]
 
 
 def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:

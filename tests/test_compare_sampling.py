@@ -1,0 +1,66 @@
+"""compare-sampling's replicates: the pooled evaluation and the per-replicate tables of its report."""
+
+from __future__ import annotations
+
+import pytest
+from l2m.errors import ConfigError
+from l2m.pipeline.compare_sampling import CompareConfig, pooled, replicate_dir
+from l2m.pipeline.evaluate import EvalConfig, Evaluation
+from l2m.pipeline.views.report import write_markdown
+from l2m.pipeline.views.report import aggregate
+
+CONFIG = EvalConfig(maps="1000-1001", tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance[a]", "nav+affordance[b]"),
+                    compare=("a/b",))  # fmt: skip
+
+
+def nav(agent, map_seed, reached, run=0):
+    return {"task": "navigation", "agent": agent, "map_seed": map_seed, "run": run, "split": "dense", "steps": 100, "damage": 0.0,
+            "reached": reached, "damage_at_goal": 0.0 if reached else None, "travelled": 10.0, "shortest_path": 10.0}  # fmt: skip
+
+
+def seg(model, map_seed, tp):
+    return {"task": "segmentation", "agent": model, "model": model, "map_seed": map_seed, "split": "dense", "frames": 4,
+            "tp": tp, "fp": 10, "fn": 10, "tn": 100, "lava_tp": 1, "lava_fn": 1, "monster_tp": 1, "monster_fn": 1}  # fmt: skip
+
+
+def replicate(a_reaches: bool, seed: int) -> Evaluation:
+    results = [seg("a", m, 80) for m in (1000, 1001)] + [seg("b", m, 50) for m in (1000, 1001)]
+    results += [nav("nav", m, False) for m in (1000, 1001)]  # the twin: the same episodes in every replicate
+    results += [nav("nav+affordance[a]", m, a_reaches) for m in (1000, 1001)] + [nav("nav+affordance[b]", m, True) for m in (1000, 1001)]
+    samples = {"nav+affordance[a]": {"learned": "affordance model", "samples": 100 + seed, "unit": "labelled frames"}}
+    return Evaluation(CONFIG, results, {"a": f"r{seed}/a.pt", "b": f"r{seed}/b.pt"}, {"a": f"sha-a{seed}", "b": f"sha-b{seed}"}, {}, samples)
+
+
+def test_pooled_counts_every_replicate_of_the_models_and_the_model_free_twin_once():
+    both = pooled([replicate(True, 0), replicate(False, 1)])
+    agents = [r["agent"] for r in both.results if r["task"] == "navigation"]
+    assert agents.count("nav") == 2  # one per map, not one per map and replicate
+    assert agents.count("nav+affordance[a]") == 4 and agents.count("nav+affordance[b]") == 4
+    assert sum(r["task"] == "segmentation" for r in both.results) == 8
+    assert both.model == {"a": ["r0/a.pt", "r1/a.pt"], "b": ["r0/b.pt", "r1/b.pt"]}
+    assert both.samples["nav+affordance[a]"]["samples"] == 100  # the mean of 100 and 101, rounded half to even
+    report = aggregate(both.results, both.config)
+    assert report["navigation"]["all"]["nav+affordance[a]"]["success_rate"] == 0.5  # reached in replicate 0 only
+    assert report["comparisons"]["a/b"]["navigation_success_ratio"] == 0.5
+
+
+def test_the_pooled_report_shows_each_replicate_beside_the_pooled_figures():
+    from l2m.pipeline.compare_sampling import replicate_summary
+
+    reports = [aggregate(replicate(reaches, seed).results, CONFIG) for seed, reaches in enumerate((True, False))]
+    loops = {"active": {"rounds": [{"hazard_walk_fraction": 0.1}, {"hazard_walk_fraction": 0.25}]}, "random": {"rounds": [{"hazard_walk_fraction": 0.125}]}}
+    summary = [replicate_summary(r, 7 + r, report, loops) for r, report in enumerate(reports)]
+    assert summary[0]["models"]["a"]["success_rate"] == 1.0 and summary[1]["models"]["a"]["success_rate"] == 0.0
+    md = write_markdown(aggregate(pooled([replicate(True, 0), replicate(False, 1)]).results, CONFIG) | {"replicates": summary, "config": {}})
+    assert "## Replicates" in md and "replicate 1 (seed 8)" in md
+    assert "| 0 | a / b | 1.00 " in md and "| 1 | a / b | 0.00 " in md  # each replicate's own ratio
+    assert "| 1 | 0.25 | 0.12 |" in md  # the active rounds' hazard-walk fraction, round 0 (random) left out
+
+
+def test_replicates_live_beside_the_first_and_must_be_at_least_one(tmp_path):
+    assert replicate_dir(tmp_path, 0) == tmp_path and replicate_dir(tmp_path, 2) == tmp_path / "replicate-2"
+    config = CompareConfig(scale=0.01, replicates=2)
+    first, second = config.loops(0)["active"], config.loops(1)["active"]
+    assert second.seed == first.seed + 1 and second.train.seed == first.train.seed + 1
+    with pytest.raises(ConfigError, match="replicates"):
+        CompareConfig(replicates=0)
