@@ -689,20 +689,12 @@ class Evaluation:
     samples: dict[str, dict]  # what each agent's learned part consumed (:func:`learned_samples`)
 
 
-def evaluate(
-    config: EvalConfig,
-    model_path: str | Path | dict[str, str | Path] | None,
-    out_dir: str | Path,
-    *,
-    quiet: bool = False,
-    live: str | None = None,
-    human: str | Path | None = None,
-    rl_models: tuple[str | Path, ...] = (),
-) -> dict[str, Any]:
+def evaluate(config: EvalConfig, model_path: str | Path | dict[str, str | Path] | None, out_dir: str | Path, **options: Any) -> dict[str, Any]:
     """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
-    (:func:`run_evaluation`, then :func:`write_report`; the arguments are the former's.)"""
-    evaluation = run_evaluation(config, model_path, out_dir, quiet=quiet, live=live, human=human, rl_models=rl_models)
-    return write_report(evaluation, out_dir)
+
+    :func:`run_evaluation` (its keyword ``options``: quiet, live, human, rl_models), then :func:`write_report`.
+    """
+    return write_report(run_evaluation(config, model_path, out_dir, **options), out_dir)
 
 
 def write_report(evaluation: Evaluation, out_dir: str | Path, extra: dict[str, Any] | None = None) -> dict[str, Any]:
