@@ -24,7 +24,7 @@ def seg(model, map_seed, tp):
 
 
 def replicate(a_reaches: bool, seed: int) -> Evaluation:
-    results = [seg("a", m, 80) for m in (1000, 1001)] + [seg("b", m, 50) for m in (1000, 1001)]
+    results = [seg("a", m, 80 if seed == 0 else 30) for m in (1000, 1001)] + [seg("b", m, 50) for m in (1000, 1001)]
     results += [nav("nav", m, False) for m in (1000, 1001)]  # the twin: the same episodes in every replicate
     results += [nav("nav+affordance[a]", m, a_reaches) for m in (1000, 1001)] + [nav("nav+affordance[b]", m, True) for m in (1000, 1001)]
     samples = {"nav+affordance[a]": {"learned": "affordance model", "samples": 100 + seed, "unit": "labelled frames"}}
@@ -42,6 +42,10 @@ def test_pooled_counts_every_replicate_of_the_models_and_the_model_free_twin_onc
     report = aggregate(both.results, both.config)
     assert report["navigation"]["all"]["nav+affordance[a]"]["success_rate"] == 0.5  # reached in replicate 0 only
     assert report["comparisons"]["a/b"]["navigation_success_ratio"] == 0.5
+    # Segmentation pools both replicates' pixels on each map: a (80 + 30 hits of 100 and 50) against b (50 of 70, twice).
+    assert report["segmentation_by_model"]["a"]["all"]["maps"] == 2
+    assert report["segmentation_by_model"]["a"]["all"]["iou"] == pytest.approx(220 / 300, abs=1e-4)
+    assert report["comparisons"]["a/b"]["iou_difference"] == pytest.approx(220 / 300 - 50 / 70, abs=1e-4)
 
 
 def test_the_pooled_report_shows_each_replicate_beside_the_pooled_figures():

@@ -265,12 +265,19 @@ HEADLINES = {  # top-level key -> (ratios table, split, agent)
 }
 
 
-def _iou_counts(rs: list[dict], kind: str = "") -> tuple[np.ndarray, np.ndarray]:
-    """Per segmentation result (one per map): the hits and the total of an IoU, of the non-navigable
-    class (``kind`` "") or of one hazard (its own hits and misses, every false alarm)."""
-    if not kind:
-        return np.array([r["tp"] for r in rs], float), np.array([r["tp"] + r["fp"] + r["fn"] for r in rs], float)
-    return np.array([r[f"{kind}_tp"] for r in rs], float), np.array([r[f"{kind}_tp"] + r[f"{kind}_fn"] + r["fp"] for r in rs], float)
+def _iou_counts(rs: list[dict], kind: str = "", maps: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per map of ``maps`` (default: every map of ``rs``, in order), the hits and the total of an IoU summed
+    over the map's segmentation results (one, or one per replicate in a pooled report): of the
+    non-navigable class (``kind`` "") or of one hazard (its own hits and misses, every false alarm)."""
+    maps = _maps(rs) if maps is None else maps
+    index = {m: i for i, m in enumerate(maps)}
+    hits, totals = np.zeros(len(maps)), np.zeros(len(maps))
+    for r in rs:
+        if r["map_seed"] in index:
+            hit, miss = (r["tp"], r["fn"]) if not kind else (r[f"{kind}_tp"], r[f"{kind}_fn"])
+            hits[index[r["map_seed"]]] += hit
+            totals[index[r["map_seed"]]] += hit + miss + r["fp"]
+    return hits, totals
 
 
 def _iou_kinds(rs: list[dict]) -> list[str]:
@@ -287,7 +294,7 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
         tp, fp, fn = (sum(r[k] for r in rs) for k in ("tp", "fp", "fn"))
         out[split] = {  # and iou, iou_<kind> with their intervals, below
             "frames": sum(r["frames"] for r in rs),
-            "maps": len(rs),
+            "maps": len(_maps(rs)),
             "precision": _ratio(tp, tp + fp),
             "recall": _ratio(tp, tp + fn),
         }
@@ -318,12 +325,11 @@ def _comparisons(results: list[dict], config) -> dict[str, dict]:
         nav = _paired_ratio(results, "navigation", "all", f"nav+affordance[{a}]", f"nav+affordance[{b}]", lambda r: float(_success(r, budget)))
         row: dict[str, Any] = {"navigation_success_ratio": nav["ratio"], "navigation_success_ratio_ci95": nav["ci95"],
                                "navigation_success_ratio_p_value": nav["p_value"]}
-        seg = {m: {r["map_seed"]: r for r in results if r["task"] == "segmentation" and r.get("model", "") == m} for m in (a, b)}
-        maps = sorted(set(seg[a]) & set(seg[b]))
-        mine, theirs = [seg[a][m] for m in maps], [seg[b][m] for m in maps]
+        mine, theirs = ([r for r in results if r["task"] == "segmentation" and r.get("model", "") == m] for m in (a, b))
+        maps = sorted(set(_maps(mine)) & set(_maps(theirs)))
         for kind in _iou_kinds(mine) if maps else []:
             key = f"iou_{kind}_difference" if kind else "iou_difference"
-            ours, base = _iou_counts(mine, kind), _iou_counts(theirs, kind)
+            ours, base = _iou_counts(mine, kind, maps), _iou_counts(theirs, kind, maps)
             if ours[1].sum() <= 0 or base[1].sum() <= 0:
                 continue
             seed = stats.seed_of(f"compare/{pair}/{key}")
