@@ -29,8 +29,8 @@ walking with ``seed + r`` and training with ``train.seed + r``: replicate 0 in
 ``DIR`` itself, replicate r in ``DIR/replicate-r``, and ``DIR/pooled`` holds one
 report over every replicate's episodes (the agents that use no model, the same
 episodes in every replicate, counted once) with a table per replicate, so the
-spread between replicates, which the pooled intervals (over maps) leave out,
-is in view.
+spread between replicates, which the pooled intervals (over trials and maps)
+leave out, is in view.
 """
 
 from __future__ import annotations

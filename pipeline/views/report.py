@@ -512,9 +512,9 @@ def _replicate_tables(replicates: list[dict]) -> list[str]:
     """The pooled report's per-replicate tables (compare-sampling with replicates > 1)."""
     lines = ["## Replicates", ""]
     lines += [
-        "The tables above pool every replicate's episodes; their intervals resample maps only. Each replicate below "
-        "walked and trained with its own seeds: the spread between them is the sampling and training noise that the "
-        "pooled intervals leave out.",
+        "The tables above pool every replicate's episodes, and their intervals (Wilson over trials, bootstrap over maps) "
+        "take the replicates for more of one sample. Each replicate below walked and trained with its own seeds: the "
+        "spread between them is the sampling and training noise that the pooled intervals leave out.",
         "",
     ]
     header = " | ".join(f"replicate {r['replicate']} (seed {r['seed']}): success [95% CI]; IoU, lava, monster" for r in replicates)
