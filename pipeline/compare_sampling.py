@@ -123,9 +123,14 @@ def pooled(evaluations: list[Evaluation]) -> Evaluation:
     """One evaluation of every replicate's episodes. An agent that uses no model ran the same episodes (seeds,
     maps, config) in every replicate: its results are taken once, from the first, not counted R times."""
     first = evaluations[0]
-    uses_model = lambda r: r["task"] == "segmentation" or base_agent(r.get("agent", "")).endswith("+affordance")  # noqa: E731
+
+    def uses_model(result: dict) -> bool:
+        return result["task"] == "segmentation" or base_agent(result.get("agent", "")).endswith("+affordance")
+
+    def by_name(attribute: str) -> dict[str, list]:  # {model name: its value in each replicate}
+        return {name: [getattr(e, attribute)[name] for e in evaluations] for name in getattr(first, attribute)}
+
     results = list(first.results) + [r for e in evaluations[1:] for r in e.results if uses_model(r)]
-    by_name = lambda field: {name: [getattr(e, field)[name] for e in evaluations] for name in getattr(first, field)}  # noqa: E731
     samples = {  # each replicate trained its own model of each name: the mean of theirs
         agent: row | {"samples": round(sum(e.samples[agent]["samples"] or 0 for e in evaluations) / len(evaluations)),
                       "unit": f"{row['unit']} (mean of {len(evaluations)} replicates' models)"}
