@@ -285,10 +285,14 @@ def _iou_kinds(rs: list[dict]) -> list[str]:
     return [""] + [kind for kind in HAZARDS if rs and all(f"{kind}_tp" in r for r in rs)]
 
 
+def _segmentation_results(results: list[dict], model: str, split: str = "all") -> list[dict]:
+    return [r for r in results if r["task"] == "segmentation" and r.get("model", "") == model and _in(r, split)]
+
+
 def _segmentation(results: list[dict], model: str = "") -> dict:
     out = {}
     for split in SPLITS:
-        rs = [r for r in results if r["task"] == "segmentation" and r.get("model", "") == model and _in(r, split)]
+        rs = _segmentation_results(results, model, split)
         if not rs:
             continue
         tp, fp, fn = (sum(r[k] for r in rs) for k in ("tp", "fp", "fn"))
@@ -304,7 +308,7 @@ def _segmentation(results: list[dict], model: str = "") -> dict:
             out[split][key] = _ratio(hits.sum(), totals.sum())
             out[split][f"{key}_ci95"] = _round_interval(stats.bootstrap_pooled_interval(hits, totals, stats.seed_of(f"segmentation/{model}/{split}/{key}")))
             if kind:
-                ktp, kfn = (sum(r[f"{kind}_{k}"] for r in rs) for k in ("tp", "fn"))
+                ktp, kfn = int(hits.sum()), sum(r[f"{kind}_fn"] for r in rs)
                 out[split][f"recall_{kind}"] = _ratio(ktp, ktp + kfn)
                 out[split][f"{kind}_pixels"] = ktp + kfn
     return out
@@ -320,12 +324,12 @@ def _comparisons(results: list[dict], config) -> dict[str, dict]:
     """
     budget = config.navigation_max_damage
     out: dict[str, dict] = {}
-    for pair in getattr(config, "compare", ()):
+    for pair in config.compare:
         a, b = pair.split("/")
         nav = _paired_ratio(results, "navigation", "all", f"nav+affordance[{a}]", f"nav+affordance[{b}]", lambda r: float(_success(r, budget)))
         row: dict[str, Any] = {"navigation_success_ratio": nav["ratio"], "navigation_success_ratio_ci95": nav["ci95"],
                                "navigation_success_ratio_p_value": nav["p_value"]}
-        mine, theirs = ([r for r in results if r["task"] == "segmentation" and r.get("model", "") == m] for m in (a, b))
+        mine, theirs = _segmentation_results(results, a), _segmentation_results(results, b)
         maps = sorted(set(_maps(mine)) & set(_maps(theirs)))
         for kind in _iou_kinds(mine) if maps else []:
             key = f"iou_{kind}_difference" if kind else "iou_difference"
@@ -368,7 +372,7 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
         report[key], report[f"{key}_ci95"], report[f"{key}_p_value"] = (row.get(agent), row.get(f"{agent}_ci95"), row.get(f"{agent}_p_value"))
     if any(models):
         report["segmentation_by_model"] = {m: _segmentation(results, m) for m in models}
-    if getattr(config, "compare", ()):
+    if config.compare:
         report["comparisons"] = _comparisons(results, config)
     return report
 
