@@ -105,6 +105,20 @@ class Bag:
         if kind is not None and connection.msgtype not in TYPES[kind]:
             raise Ros2Error(f"{self.path}: topic {topic} is {connection.msgtype}, --{option.replace('_', '-')} needs {' or '.join(TYPES[kind])}")
 
+    def storage_files(self) -> tuple[list[Path], str]:
+        """The MCAP files rosbags reads for this bag, in its order, and the rosbag2 ``compression_mode`` ("" = none)."""
+        storage = self._reader.readers[0].storage  # a DirectoryReader (metadata.yaml) or one McapReader
+        if hasattr(storage, "storages"):
+            return [Path(s.path) for s in storage.storages], storage.metadata.compression_mode or ""
+        return [Path(storage.path)], ""
+
+    def decode(self, topic: str, raw: Any) -> Any:
+        """A message of ``topic`` from its CDR bytes (bytes or a memoryview)."""
+        try:
+            return self._reader.deserialize(raw, self.connections[topic].msgtype)
+        except Exception as exc:  # rosbags' own errors (and struct ones) for damaged bytes
+            raise Ros2Error(f"{self.path}: topic {topic}: damaged message ({type(exc).__name__}: {one_line(exc)})") from None
+
     def messages(self, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
         """(topic, bag log time [ns], decoded message) of ``topics`` in file order."""
         wanted = [c for c in self._reader.connections if c.topic in topics]

@@ -8,10 +8,14 @@ import options, :func:`recipe`) is the log's ``config`` metadata: a re-run skips
 a log whose recipe matches, refuses one with another recipe (or re-imports it
 with ``overwrite``), before anything is written.
 
-Two streaming passes over the bag (docs/design.md, "ROS 2 bags"): the first
-reads the small topics (camera info, ``/tf_static``, the poses, the feedback,
-the walk starts), the second the images, which are resized as they are read, so
-memory does not grow with the bag. A frame is a colour image and the depth image
+One read of the bag (docs/design.md, "ROS 2 bags"; :mod:`.stream`): its bytes
+are hashed as they are read, the small topics (``/tf_static``, the poses, the
+feedback, the walk starts) go into tracks, and every image is resized as it is
+read and spooled to an unnamed temporary file (the walk log's size, not the
+bag's). The log is written after the read, when the bag's sha256 (the recipe,
+the map seed) and every pose are known, so memory does not grow with the bag.
+Only the first camera info is read before, for the image checks and the
+undistortion. A frame is a colour image and the depth image
 nearest its ``header.stamp`` (within ``pair_tolerance``), at the pose
 interpolated to that stamp; its log time is the colour stamp. The depth, along
 the optical axis in the bag, becomes the contract's range
@@ -21,14 +25,17 @@ the optical axis in the bag, becomes the contract's range
 from __future__ import annotations
 
 import bisect
-import hashlib
 import itertools
 import json
+import os
+import tempfile
 import time
+from array import array
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from l2m.datasets.errors import DatasetError
@@ -44,6 +51,7 @@ from l2m.sim.types import Feedback, Observation
 from .bag import Bag, Ros2Error, open_bag
 from .config import Ros2ImportConfig
 from .images import Undistorter, colour_image, depth_image, depth_metres, resize_colour, resize_depth
+from .stream import BagRead, Key, bag_sha256
 from .tf import PoseTrack, StaticTree, stamp_ns
 
 REPORT_NAME = "import-ros2.json"
@@ -54,19 +62,6 @@ TOPIC_KINDS = {  # option -> what its topic must carry (bag.TYPES)
 TF, TF_STATIC = "/tf", "/tf_static"
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")  # the OpenCV model, 5 or 8 coefficients
 NS = 1_000_000_000
-
-
-def bag_sha256(path: str | Path) -> str:
-    """sha256 of a bag: of the file, or of a directory's files (name and bytes, in name order)."""
-    path = Path(path)
-    files = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file())
-    digest = hashlib.sha256()
-    for file in files:
-        if path.is_dir():
-            digest.update(file.name.encode() + b"\0")
-        with open(file, "rb") as f:
-            digest.update(hashlib.file_digest(f, "sha256").digest())
-    return digest.hexdigest()
 
 
 def recipe(config: Ros2ImportConfig, bag: Path, sha256: str) -> dict:
@@ -84,7 +79,7 @@ class ImportUnit:
 
     bag: str
     log: str
-    sha256: str
+    sha256: str  # the bag's, where its log was there to check; "" = the import computes it
     config: Ros2ImportConfig
 
 
@@ -144,8 +139,39 @@ class _Pairs:
             self.depth.clear()
 
 
+class _Spool:
+    """The resized images of one read, on disk (an unnamed temporary file) until the log is written, with their
+    order keys: :meth:`images` gives them back in rosbags' reading order (see :mod:`.stream`)."""
+
+    def __init__(self, file: BinaryIO, width: int, height: int) -> None:
+        self.file = file
+        self.shapes = {"rgb": ((height, width, 3), np.dtype(np.uint8)), "depth": ((height, width), np.dtype(np.float32))}
+        self.columns = [array("q") for _ in range(6)]  # the key's four fields, the stamp [ns], the image's offset
+        self.kinds = bytearray()  # 0 = rgb, 1 = depth
+        self.size = 0
+
+    def add(self, key: Key, kind: str, stamp: int, image: np.ndarray) -> None:
+        shape, dtype = self.shapes[kind]
+        assert image.shape == shape and image.dtype == dtype, (image.shape, image.dtype)
+        for column, value in zip(self.columns, (*key, stamp, self.size)):
+            column.append(value)
+        self.kinds.append(kind == "depth")
+        self.size += self.file.write(np.ascontiguousarray(image).data)
+
+    def images(self) -> Iterator[tuple[str, int, np.ndarray]]:
+        """(kind, stamp [ns], image) of every image, in key order."""
+        self.file.flush()
+        fd = self.file.fileno()
+        f0, f1, f2, f3, stamps, offsets = (np.frombuffer(c, dtype=np.int64) for c in self.columns)
+        for i in np.lexsort((f3, f2, f1, f0)).tolist():
+            kind = "depth" if self.kinds[i] else "rgb"
+            shape, dtype = self.shapes[kind]
+            data = os.pread(fd, int(np.prod(shape)) * dtype.itemsize, int(offsets[i]))
+            yield kind, int(stamps[i]), np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
 class _BagImport:
-    """One bag's import: the first pass's tracks, then the frames streamed into the walk log."""
+    """One bag's import: one read of the bag into tracks and a spool of resized images, then the frames."""
 
     def __init__(self, bag: Bag, config: Ros2ImportConfig) -> None:
         self.bag, self.config = bag, config
@@ -154,6 +180,7 @@ class _BagImport:
         self.track = PoseTrack()
         self.feedback: list[tuple[int, str, float]] = []  # (bag time [ns], kind, value)
         self.walk_starts: list[int] = []
+        self.sha256 = ""
         self.counts = {"frames": 0, "walks": 0, "unpaired_rgb": 0, "unpaired_depth": 0, "no_pose": 0, "out_of_order": 0,
                        "before_first_walk": 0, "bumps": 0, "takeovers": 0, "damage_events": 0}
 
@@ -167,16 +194,44 @@ class _BagImport:
         if not cfg.odom_topic:
             self.bag.require(TF, "odom_frame", "tf")
 
-    def first_pass(self) -> None:
+    def lens(self) -> tuple[PinholeCamera, Undistorter | None]:
+        """The first camera info (read on its own, before the one read): the colour camera's K at full size, and
+        the undistorter if one is needed. The mount waits for ``/tf_static`` (:meth:`camera`)."""
+        where = self.where(self.config.camera_info_topic)
+        self.info = next((msg for _, _, msg in self.bag.messages([self.config.camera_info_topic])), None)
+        if self.info is None:
+            raise Ros2Error(f"{where}: no CameraInfo message")
+        info = self.info
+        D = np.asarray(info.d, dtype=np.float64)
+        undistorter = None
+        if np.any(D != 0):
+            if info.distortion_model not in DISTORTION_MODELS:
+                raise Ros2Error(f"{where}: unsupported distortion model {info.distortion_model!r} ({' or '.join(DISTORTION_MODELS)})")
+            if not self.config.undistort:
+                raise Ros2Error(f"{where}: {info.distortion_model} distortion D={D.tolist()} is not zero; pass --undistort or record rectified images")
+            undistorter = Undistorter(np.asarray(info.k, dtype=np.float64).reshape(3, 3), D, info.width, info.height)
+        return PinholeCamera.from_ros(int(info.width), int(info.height), np.asarray(info.k)), undistorter
+
+    def read(self, spool: _Spool, full: PinholeCamera, undistorter: Undistorter | None) -> None:
+        """The one read of the bag: the tracks, and every image checked, resized and spooled; sets ``sha256``."""
         cfg = self.config
         feedback = {topic: kind for kind, topic in cfg.feedback_topics().items()}
-        topics = [cfg.camera_info_topic, TF_STATIC, cfg.odom_topic or TF, *feedback, *([cfg.walk_start_topic] if cfg.walk_start_topic else [])]
-        for topic, t_ns, msg in self.bag.messages(topics):
-            if topic == cfg.camera_info_topic:
-                self.info = self.info or msg
+        images = {cfg.rgb_topic: "rgb", cfg.depth_topic: "depth"}
+        topics = [*images, cfg.camera_info_topic, TF_STATIC, cfg.odom_topic or TF, *feedback, *([cfg.walk_start_topic] if cfg.walk_start_topic else [])]
+        small = full.resized(*cfg.camera_size)  # its K; the mount (not known yet) does not change the depth conversion
+        msgtype = self.bag.connections[cfg.rgb_topic].msgtype
+        static: list[tuple[Key, Any]] = []
+        info: tuple[Key, Any] | None = None
+        read = BagRead(self.bag, topics)
+        for key, topic, t_ns, msg in read:
+            kind = images.get(topic)
+            if kind is not None:
+                image = self._image(kind, msg, msgtype, full, small, undistorter)
+                spool.add(key, kind, stamp_ns(msg.header), image)
+            elif topic == cfg.camera_info_topic:
+                info = (key, msg) if info is None or key < info[0] else info
             elif topic == TF_STATIC:
-                for tr in msg.transforms:
-                    self.tree.add(tr)
+                static.append((key, msg.transforms))
             elif topic == TF and not cfg.odom_topic:
                 for tr in msg.transforms:
                     if tr.header.frame_id == cfg.odom_frame and tr.child_frame_id == cfg.base_frame:
@@ -189,8 +244,12 @@ class _BagImport:
                     self.feedback.append((t_ns, feedback[topic], value))
             if topic == cfg.walk_start_topic:
                 self.walk_starts.append(t_ns)
-        if self.info is None:
-            raise Ros2Error(f"{self.where(cfg.camera_info_topic)}: no CameraInfo message")
+        self.sha256 = read.sha256
+        if info is None or _lens(info[1]) != _lens(self.info):
+            raise Ros2Error(f"{self.where(cfg.camera_info_topic)}: the bag changed while it was read (its first camera info differs)")
+        for _, transforms in sorted(static, key=lambda s: s[0]):  # in reading order: a later link replaces an earlier one
+            for tr in transforms:
+                self.tree.add(tr)
         if len(self.track) < 2:
             source = f"topic {cfg.odom_topic}" if cfg.odom_topic else f"topic {TF}: {cfg.odom_frame} -> {cfg.base_frame}"
             raise Ros2Error(f"{self.bag.path}: {source} has {len(self.track)} poses; at least 2 are needed to interpolate")
@@ -198,45 +257,35 @@ class _BagImport:
         self.feedback.sort()
         self.walk_starts.sort()
 
-    def cameras(self) -> tuple[PinholeCamera, PinholeCamera, Undistorter | None]:
-        """The bag's colour camera (full size, on its mount) and the walk log's (resized), and the undistorter if one is needed."""
-        info, where = self.info, self.where(self.config.camera_info_topic)
-        D = np.asarray(info.d, dtype=np.float64)
-        undistorter = None
-        if np.any(D != 0):
-            if info.distortion_model not in DISTORTION_MODELS:
-                raise Ros2Error(f"{where}: unsupported distortion model {info.distortion_model!r} ({' or '.join(DISTORTION_MODELS)})")
-            if not self.config.undistort:
-                raise Ros2Error(f"{where}: {info.distortion_model} distortion D={D.tolist()} is not zero; pass --undistort or record rectified images")
-            undistorter = Undistorter(np.asarray(info.k, dtype=np.float64).reshape(3, 3), D, info.width, info.height)
-        translation, rotation = self.tree.chain(self.config.base_frame, info.header.frame_id, where)
-        mount = PinholeCamera.mount_from_transform((translation[0], translation[1], translation[2] + self.config.base_height), rotation)
-        full = PinholeCamera.from_ros(int(info.width), int(info.height), np.asarray(info.k), **mount)
-        return full, full.resized(*self.config.camera_size), undistorter
+    def _image(self, kind: str, msg: Any, msgtype: str, full: PinholeCamera, small: PinholeCamera, undistorter: Undistorter | None) -> np.ndarray:
+        """One image message -> the log's resized colour (uint8) or range [m] (float32)."""
+        where = self.where(self.config.rgb_topic if kind == "rgb" else self.config.depth_topic)
+        frame_id = self.info.header.frame_id
+        if msg.header.frame_id != frame_id:
+            raise Ros2Error(f"{where}: frame_id {msg.header.frame_id} is not the camera info's {frame_id} (depth must be aligned to colour)")
+        image = colour_image(msg, msgtype, where) if kind == "rgb" else depth_image(msg, where)
+        if image.shape[:2] != (full.height, full.width):
+            raise Ros2Error(f"{where}: image is {image.shape[1]}x{image.shape[0]}, the camera info says {full.width}x{full.height}")
+        if kind == "rgb":
+            return resize_colour(undistorter.colour(image) if undistorter else image, small.width, small.height)
+        image = undistorter.depth(image) if undistorter else image
+        return small.range_from_axial(depth_metres(resize_depth(image, small.width, small.height), msg.encoding))
 
-    def frames(self, full: PinholeCamera, small: PinholeCamera, undistorter: Undistorter | None):
-        """The paired frames with poses, in stamp order (second pass)."""
+    def camera(self, full: PinholeCamera) -> PinholeCamera:
+        """The walk log's camera: ``full`` resized, on the mount of the ``/tf_static`` chain to the image's frame."""
+        translation, rotation = self.tree.chain(self.config.base_frame, self.info.header.frame_id, self.where(self.config.camera_info_topic))
+        mount = PinholeCamera.mount_from_transform((translation[0], translation[1], translation[2] + self.config.base_height), rotation)
+        info = self.info
+        return PinholeCamera.from_ros(int(info.width), int(info.height), np.asarray(info.k), **mount).resized(*self.config.camera_size)
+
+    def frames(self, spool: _Spool):
+        """The paired frames with poses, in stamp order, from the spooled images."""
         cfg = self.config
         pairs = _Pairs(int(cfg.pair_tolerance * NS))
         pose_tol = int(cfg.pose_tolerance * NS)
-        frame_id = self.info.header.frame_id
         last_t, first_t = None, None
-        kinds = {cfg.rgb_topic: "rgb", cfg.depth_topic: "depth"}
-        msgtype = self.bag.connections[cfg.rgb_topic].msgtype
-        for topic, _, msg in self.bag.messages([cfg.rgb_topic, cfg.depth_topic]):
-            kind = kinds[topic]
-            where = self.where(topic)
-            if msg.header.frame_id != frame_id:
-                raise Ros2Error(f"{where}: frame_id {msg.header.frame_id} is not the camera info's {frame_id} (depth must be aligned to colour)")
-            image = colour_image(msg, msgtype, where) if kind == "rgb" else depth_image(msg, where)
-            if image.shape[:2] != (full.height, full.width):
-                raise Ros2Error(f"{where}: image is {image.shape[1]}x{image.shape[0]}, the camera info says {full.width}x{full.height}")
-            if kind == "rgb":
-                image = resize_colour(undistorter.colour(image) if undistorter else image, small.width, small.height)
-            else:
-                image = undistorter.depth(image) if undistorter else image
-                image = small.range_from_axial(depth_metres(resize_depth(image, small.width, small.height), msg.encoding))
-            pairs.add(kind, stamp_ns(msg.header), image)
+        for kind, stamp, image in spool.images():
+            pairs.add(kind, stamp, image)
             for t, rgb, depth in pairs.ready():
                 frame, last_t, first_t = self._frame(t, rgb, depth, pose_tol, last_t, first_t)
                 if frame is not None:
@@ -280,17 +329,20 @@ class _BagImport:
         return damage, bump, kinds
 
 
-def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig, sha256: str) -> dict:
-    """Import one bag into the walk log ``log_path`` (atomically); returns the counts. Bad input raises :class:`Ros2Error`."""
+def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig) -> dict:
+    """Import one bag into the walk log ``log_path`` (atomically), reading the bag once; returns the counts, the
+    camera and the bag's sha256 (of the bytes read). Bad input raises :class:`Ros2Error`."""
     with open_bag(bag_path) as bag:
         job = _BagImport(bag, config)
         job.check_topics()
-        job.first_pass()
-        full, small, undistorter = job.cameras()
-        map_seed = config.map_seed if config.map_seed >= 0 else int(sha256[:8], 16) % 10_000
-        with atomic_path(log_path) as tmp:
-            with WalkLogWriter(tmp, camera=small, map_seed=map_seed, config=recipe(config, bag_path, sha256), ground_truth=False) as log:
-                _write_frames(job, log, job.frames(full, small, undistorter))
+        full, undistorter = job.lens()
+        with atomic_path(log_path) as tmp, tempfile.TemporaryFile(dir=tmp.parent) as file:
+            spool = _Spool(file, *config.camera_size)
+            job.read(spool, full, undistorter)
+            small = job.camera(full)
+            map_seed = config.map_seed if config.map_seed >= 0 else int(job.sha256[:8], 16) % 10_000
+            with WalkLogWriter(tmp, camera=small, map_seed=map_seed, config=recipe(config, bag_path, job.sha256), ground_truth=False) as log:
+                _write_frames(job, log, job.frames(spool))
                 if job.counts["frames"] == 0:
                     c = job.counts
                     raise Ros2Error(
@@ -298,7 +350,13 @@ def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig, sha256:
                         f"{config.pair_tolerance} s and a pose within {config.pose_tolerance} s ({c['unpaired_rgb']} colour images unpaired, "
                         f"{c['no_pose']} without a pose, {c['before_first_walk']} before the first walk start)"
                     )
-    return job.counts | {"camera": {"width": small.width, "height": small.height, "K": small.K.ravel().tolist(), **small.mount}}
+    camera = {"width": small.width, "height": small.height, "K": small.K.ravel().tolist(), **small.mount}
+    return job.counts | {"camera": camera, "bag_sha256": job.sha256}
+
+
+def _lens(info: Any) -> tuple:
+    """What the import takes from a camera info: size, K, distortion, frame."""
+    return int(info.width), int(info.height), tuple(np.asarray(info.k).tolist()), tuple(np.asarray(info.d).tolist()), info.distortion_model, info.header.frame_id
 
 
 def _write_frames(job: _BagImport, log: WalkLogWriter, frames) -> None:
@@ -330,14 +388,15 @@ def _write_frames(job: _BagImport, log: WalkLogWriter, frames) -> None:
 
 
 def import_unit(unit: ImportUnit) -> dict:
-    """Import one bag, or skip it if its log is done. Never raises on bad input: the result's ``error`` says it."""
+    """Import one bag, or skip it if its log is done (``unit.sha256``: known only where a log was there to check).
+    Never raises on bad input: the result's ``error`` says it."""
     bag, log = Path(unit.bag), Path(unit.log)
     result = {"bag": str(bag), "log": log.name, "ok": False, "skipped": False, "error": "", "counts": {}}
     try:
-        if _finished(log, recipe(unit.config, bag, unit.sha256)):
+        if unit.sha256 and _finished(log, recipe(unit.config, bag, unit.sha256)):
             result.update(ok=True, skipped=True)
             return result
-        result["counts"] = import_bag(bag, log, unit.config, unit.sha256)
+        result["counts"] = import_bag(bag, log, unit.config)
         result["ok"] = True
     except (Ros2Error, DatasetError) as exc:
         result["error"] = str(exc)
@@ -376,12 +435,13 @@ def import_ros2(config: Ros2ImportConfig, bags: list[str | Path], out_dir: str |
         raise Ros2Error(f"{out}: two bags would write the same log {next(n for n in names if names.count(n) > 1)}")
     units = []
     for path, name in zip(paths, names):
-        sha = bag_sha256(path) if path.exists() else ""
-        unit = ImportUnit(str(path), str(out / name), sha, config)
-        stored = _stored_recipe(Path(unit.log))
-        if stored is not None and sha:
-            is_done(unit.log, stored, recipe(config, path, sha), overwrite=config.overwrite)  # refuses another recipe
-        units.append(unit)
+        stored = _stored_recipe(out / name)
+        # a log is there: its recipe is checked against the bag's sha256, one read of the bag (an import hashes
+        # the bytes it reads, and a skip must not cost more than a read)
+        sha = bag_sha256(path) if stored is not None and path.exists() else ""
+        if sha:
+            is_done(str(out / name), stored, recipe(config, path, sha), overwrite=config.overwrite)  # refuses another recipe
+        units.append(ImportUnit(str(path), str(out / name), sha, config))
     start = time.perf_counter()
     results = []
     with stage_progress(quiet=quiet) as progress:
