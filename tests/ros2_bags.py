@@ -72,6 +72,7 @@ class Scene:
     depth_delay: float = 0.004  # depth stamps after colour stamps [s]
     optical_frame: str = "camera_color_optical_frame"
     depth_frame: str = ""  # the depth images' frame_id ("" = the colour's: aligned depth)
+    compression: str = "zstd"  # the MCAP chunks': zstd, lz4 or none
     tf_static: bool = True
     bump_at: tuple[int, ...] = (20,)  # frame indices with a bump message
     walk_starts: tuple[int, ...] = (0, 12)
@@ -112,12 +113,13 @@ def _q_yaw(yaw: float) -> dict:
 
 def write_bag(path: Path, scene: Scene = Scene()) -> Path:
     """Write ``scene`` as one ``.mcap`` file (ros2 profile) at ``path``; returns ``path``."""
+    from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer
 
     path.parent.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(3)
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType[scene.compression.upper()])  # several frames a chunk
         schemas = {name: w.register_msgdef(name.replace("/", "/msg/"), msgdef(name)) for name in DEFS}
         T = scene.topics
 

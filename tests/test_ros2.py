@@ -7,6 +7,7 @@ mcap-ros2-support's decoder too.
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 from pathlib import Path
@@ -164,9 +165,61 @@ def test_distortion_is_undistorted_when_asked(tmp_path, capsys):
     assert len(next(read_walks(tmp_path / "out" / "distorted.mcap")).frames) == 4
 
 
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_the_import_reads_the_bag_once_and_its_recipe_is_the_sha256_of_those_bytes(compression, robot_bag, tmp_path, capsys, monkeypatch):
+    from l2m.datasets.mcap.reader import read_metadata
+    from l2m.pipeline.ros2 import stream
+
+    bag = write_bag(tmp_path / f"{compression}.mcap", Scene(compression=compression))
+    hashed_apart = []  # files hashed by a read of their own, not the import's
+    file_sha256 = stream.file_sha256
+    monkeypatch.setattr(stream, "file_sha256", lambda f: hashed_apart.append(f.name) or file_sha256(f))
+    assert run(import_args(bag, tmp_path / "out"), capsys)[0] == 0
+    assert run(import_args(robot_bag, tmp_path / "zstd"), capsys)[0] == 0
+    assert hashed_apart == []
+    recipe = json.loads(read_metadata(tmp_path / "out" / bag.name)["l2m"]["config"])
+    assert recipe["bag_sha256"] == stream.bag_sha256(bag)
+    # the same frames as from the zstd bag (what the other tests read)
+    for ours, zstd in zip(read_walks(tmp_path / "out" / bag.name), read_walks(tmp_path / "zstd" / "robot.mcap"), strict=True):
+        for a, b in zip(ours.frames, zstd.frames, strict=True):
+            assert a.log_time_ns == b.log_time_ns and a.pose == b.pose and a.feedback == b.feedback
+            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+
+
+def test_a_rosbag2_directory_is_hashed_from_the_import_read_but_its_metadata(robot_bag, tmp_path, capsys, monkeypatch):
+    from l2m.datasets.mcap.reader import read_metadata
+    from l2m.pipeline.ros2 import stream
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = tmp_path / "robot"  # the same messages, rewritten by rosbags as a rosbag2 directory
+    with AnyReader([robot_bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader, Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=reader.typestore) for c in reader.connections}
+        for connection, t_ns, raw in reader.messages():
+            writer.write(connections[connection.id], t_ns, raw)
+    hashed_apart = []
+    file_sha256 = stream.file_sha256
+    monkeypatch.setattr(stream, "file_sha256", lambda f: hashed_apart.append(f.name) or file_sha256(f))
+    assert run(import_args(bag, tmp_path / "out"), capsys)[0] == 0
+    assert hashed_apart == ["metadata.yaml"]
+    recipe = json.loads(read_metadata(tmp_path / "out" / "robot.mcap")["l2m"]["config"])
+    assert recipe["bag_sha256"] == stream.bag_sha256(bag)
+    assert run(import_args(robot_bag, tmp_path / "file"), capsys)[0] == 0
+    frames = [[(f.log_time_ns, f.pose, f.rgb.tobytes()) for f in w.frames] for w in read_walks(tmp_path / "out" / "robot.mcap")]
+    assert frames == [[(f.log_time_ns, f.pose, f.rgb.tobytes()) for f in w.frames] for w in read_walks(tmp_path / "file" / "robot.mcap")]
+
+
 def _truncated(path: Path) -> Path:
     data = write_bag(path.with_name("whole.mcap")).read_bytes()
     path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _damaged(path: Path) -> Path:
+    data = bytearray(write_bag(path, Scene(compression="none")).read_bytes())
+    data[len(data) // 2] ^= 0xFF  # a pixel of an image in a chunk: only the chunk's CRC tells
+    path.write_bytes(bytes(data))
     return path
 
 
@@ -186,6 +239,7 @@ BAD_BAGS = {  # case -> (how to make the bag, extra options, what the error line
     "frame_id without a tf path": (lambda p: write_bag(p, Scene(tf_static=False)), [], ["/camera/color/camera_info", "camera_color_optical_frame", "no tf path"]),
     "unsupported encoding": (lambda p: write_bag(p, Scene(colour_encoding="yuv422")), [], ["/camera/color/image_raw", "unsupported encoding 'yuv422'"]),
     "truncated mcap": (_truncated, [], ["truncated"]),
+    "a damaged chunk": (_damaged, [], ["damaged MCAP", "CRC"]),
     "sqlite bag": (lambda p: _sqlite(p.with_suffix("")), [], ["sqlite3"]),
     "no frames in the tolerance": (lambda p: write_bag(p, Scene(depth_delay=0.05)), [], ["/camera/color/image_raw", "no frame has a", "within 0.02 s"]),
     "depth not aligned to colour": (lambda p: write_bag(p, Scene(depth_frame="camera_depth_optical_frame")), [], ["/camera/aligned_depth_to_color/image_raw", "camera_depth_optical_frame", "aligned"]),

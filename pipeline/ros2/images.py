@@ -65,7 +65,8 @@ def depth_image(msg: Any, where: str) -> np.ndarray:
 def depth_metres(depth: np.ndarray, encoding: str) -> np.ndarray:
     """Stored depth -> float32 metres along the optical axis; NaN, inf and <= 0 become 0 (no reading)."""
     metres = np.multiply(depth, np.float32(DEPTH_ENCODINGS[encoding]), dtype=np.float32)
-    metres[~(metres > 0) | ~np.isfinite(metres)] = 0.0
+    if depth.dtype.kind != "u":  # millimetres in uint16 are finite and >= 0 already
+        metres[~(metres > 0) | ~np.isfinite(metres)] = 0.0
     return metres
 
 

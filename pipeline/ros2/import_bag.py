@@ -146,23 +146,21 @@ class _Spool:
     def __init__(self, file: BinaryIO, width: int, height: int) -> None:
         self.file = file
         self.shapes = {"rgb": ((height, width, 3), np.dtype(np.uint8)), "depth": ((height, width), np.dtype(np.float32))}
-        self.columns = [array("q") for _ in range(6)]  # the key's four fields, the stamp [ns], the image's offset
+        self.index = array("q")  # per image: the key's four fields, the stamp [ns], the image's offset in the file
         self.kinds = bytearray()  # 0 = rgb, 1 = depth
         self.size = 0
 
     def add(self, key: Key, kind: str, stamp: int, image: np.ndarray) -> None:
         shape, dtype = self.shapes[kind]
         assert image.shape == shape and image.dtype == dtype, (image.shape, image.dtype)
-        for column, value in zip(self.columns, (*key, stamp, self.size)):
-            column.append(value)
+        self.index.extend((*key, stamp, self.size))
         self.kinds.append(kind == "depth")
         self.size += self.file.write(np.ascontiguousarray(image).data)
 
     def images(self) -> Iterator[tuple[str, int, np.ndarray]]:
         """(kind, stamp [ns], image) of every image, in key order."""
-        self.file.flush()
         fd = self.file.fileno()
-        f0, f1, f2, f3, stamps, offsets = (np.frombuffer(c, dtype=np.int64) for c in self.columns)
+        f0, f1, f2, f3, stamps, offsets = np.frombuffer(self.index, dtype=np.int64).reshape(-1, 6).T
         for i in np.lexsort((f3, f2, f1, f0)).tolist():
             kind = "depth" if self.kinds[i] else "rgb"
             shape, dtype = self.shapes[kind]
@@ -219,17 +217,21 @@ class _BagImport:
         images = {cfg.rgb_topic: "rgb", cfg.depth_topic: "depth"}
         topics = [*images, cfg.camera_info_topic, TF_STATIC, cfg.odom_topic or TF, *feedback, *([cfg.walk_start_topic] if cfg.walk_start_topic else [])]
         small = full.resized(*cfg.camera_size)  # its K; the mount (not known yet) does not change the depth conversion
+        range_per_axial = small.range_from_axial(np.ones(small.width, dtype=np.float32))  # (W,), once for every image
         msgtype = self.bag.connections[cfg.rgb_topic].msgtype
         static: list[tuple[Key, Any]] = []
-        info: tuple[Key, Any] | None = None
+        info: tuple[Key, bytes] | None = None  # the first camera info, decoded once the read is over
         read = BagRead(self.bag, topics)
-        for key, topic, t_ns, msg in read:
+        for key, topic, t_ns, raw in read:
+            if topic == cfg.camera_info_topic:
+                if info is None or key < info[0]:
+                    info = (key, bytes(raw))
+                continue
+            msg = self.bag.decode(topic, raw)
             kind = images.get(topic)
             if kind is not None:
-                image = self._image(kind, msg, msgtype, full, small, undistorter)
+                image = self._image(kind, msg, msgtype, full, (small.width, small.height), range_per_axial, undistorter)
                 spool.add(key, kind, stamp_ns(msg.header), image)
-            elif topic == cfg.camera_info_topic:
-                info = (key, msg) if info is None or key < info[0] else info
             elif topic == TF_STATIC:
                 static.append((key, msg.transforms))
             elif topic == TF and not cfg.odom_topic:
@@ -245,7 +247,7 @@ class _BagImport:
             if topic == cfg.walk_start_topic:
                 self.walk_starts.append(t_ns)
         self.sha256 = read.sha256
-        if info is None or _lens(info[1]) != _lens(self.info):
+        if info is None or _lens(self.bag.decode(cfg.camera_info_topic, info[1])) != _lens(self.info):
             raise Ros2Error(f"{self.where(cfg.camera_info_topic)}: the bag changed while it was read (its first camera info differs)")
         for _, transforms in sorted(static, key=lambda s: s[0]):  # in reading order: a later link replaces an earlier one
             for tr in transforms:
@@ -257,8 +259,10 @@ class _BagImport:
         self.feedback.sort()
         self.walk_starts.sort()
 
-    def _image(self, kind: str, msg: Any, msgtype: str, full: PinholeCamera, small: PinholeCamera, undistorter: Undistorter | None) -> np.ndarray:
-        """One image message -> the log's resized colour (uint8) or range [m] (float32)."""
+    def _image(self, kind: str, msg: Any, msgtype: str, full: PinholeCamera, size: tuple[int, int], range_per_axial: np.ndarray,
+               undistorter: Undistorter | None) -> np.ndarray:
+        """One image message -> the log's resized colour (uint8) or range [m] (float32): resized to ``size`` (W, H);
+        a depth times ``range_per_axial`` (:meth:`~l2m.sim.camera.PinholeCamera.range_from_axial` of ones)."""
         where = self.where(self.config.rgb_topic if kind == "rgb" else self.config.depth_topic)
         frame_id = self.info.header.frame_id
         if msg.header.frame_id != frame_id:
@@ -267,9 +271,9 @@ class _BagImport:
         if image.shape[:2] != (full.height, full.width):
             raise Ros2Error(f"{where}: image is {image.shape[1]}x{image.shape[0]}, the camera info says {full.width}x{full.height}")
         if kind == "rgb":
-            return resize_colour(undistorter.colour(image) if undistorter else image, small.width, small.height)
+            return resize_colour(undistorter.colour(image) if undistorter else image, *size)
         image = undistorter.depth(image) if undistorter else image
-        return small.range_from_axial(depth_metres(resize_depth(image, small.width, small.height), msg.encoding))
+        return np.multiply(depth_metres(resize_depth(image, *size), msg.encoding), range_per_axial, dtype=np.float32)
 
     def camera(self, full: PinholeCamera) -> PinholeCamera:
         """The walk log's camera: ``full`` resized, on the mount of the ``/tf_static`` chain to the image's frame."""
@@ -336,7 +340,7 @@ def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig) -> dict
         job = _BagImport(bag, config)
         job.check_topics()
         full, undistorter = job.lens()
-        with atomic_path(log_path) as tmp, tempfile.TemporaryFile(dir=tmp.parent) as file:
+        with atomic_path(log_path) as tmp, tempfile.TemporaryFile(dir=tmp.parent, buffering=0) as file:
             spool = _Spool(file, *config.camera_size)
             job.read(spool, full, undistorter)
             small = job.camera(full)

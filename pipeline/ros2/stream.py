@@ -28,7 +28,6 @@ import struct
 import zlib
 from collections.abc import Collection, Iterator, Mapping
 from pathlib import Path
-from typing import Any
 
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -181,8 +180,8 @@ def _unzstd(data: memoryview) -> memoryview:
 
 
 class BagRead:
-    """One read of a whole bag: iterate for ``(order key, topic, log time [ns], decoded message)`` of ``topics``
-    (see :func:`read_mcap`); afterwards ``sha256`` is the bag's, of the bytes the iteration read.
+    """One read of a whole bag: iterate for ``(order key, topic, log time [ns], CDR bytes)`` of ``topics`` (see
+    :func:`read_mcap`; ``Bag.decode`` decodes them); afterwards ``sha256`` is the bag's, of the bytes the iteration read.
 
     A bag of ``compression_mode: file`` is the exception: rosbags decompresses its files into temporary ones
     as it opens it, which are what is read, so its own (compressed) files are hashed separately.
@@ -192,10 +191,9 @@ class BagRead:
         self.bag, self.topics = bag, frozenset(topics)
         self.sha256 = ""
 
-    def __iter__(self) -> Iterator[tuple[Key, str, int, Any]]:
+    def __iter__(self) -> Iterator[tuple[Key, str, int, memoryview]]:
         files, compression_mode = self.bag.storage_files()
         digests: dict[Path, bytes] = {}
         for index, file in enumerate(files):
-            for key, topic, log_time, data in read_mcap(file, index, self.topics, digests, zstd_messages=compression_mode == "message"):
-                yield key, topic, log_time, self.bag.decode(topic, data)
+            yield from read_mcap(file, index, self.topics, digests, zstd_messages=compression_mode == "message")
         self.sha256 = combine(self.bag.path, digests)
