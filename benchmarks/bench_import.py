@@ -7,7 +7,8 @@ Writes one synthetic RealSense-style bag per size with rosbags (640x480 rgb8 +
 uncompressed MCAP, cached under ``runs/bench_import/``), then imports each in a
 fresh process (workers=1) so that its peak RSS (``resource.getrusage``) is its
 own. The bag is streamed, so memory must not grow with its size. The import's
-time includes hashing the bag (its recipe), both passes and the walk-log write.
+time includes its one read of the bag (hashed as it is read: the recipe), the
+spooled images and the walk-log write.
 Best of a few repeats for the rate; ``frames_per_cpu_s`` divides by the
 process's CPU time instead of the wall clock. Target: >= 500 frames/s per core.
 

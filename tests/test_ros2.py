@@ -12,6 +12,7 @@ import math
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -23,6 +24,7 @@ from l2m.cli import main  # noqa: E402
 from l2m.datasets.walk_log import read_walks  # noqa: E402
 from l2m.pipeline.label import label  # noqa: E402
 from l2m.pipeline.labels.backproject import LabelConfig  # noqa: E402
+from l2m.pipeline.views.label_frames import render_label_frames  # noqa: E402
 from ros2_bags import Scene, import_args, write_bag  # noqa: E402
 
 
@@ -101,6 +103,9 @@ def test_native_log_export_import_label_gives_the_native_labels(walk_logs, tmp_p
     label(LabelConfig(), native_dir, tmp_path / "ds-native", quiet=True)
     report = label(LabelConfig(), tmp_path / "imported", tmp_path / "ds-imported", quiet=True)
     assert report["precision_navigable"] is None  # no ground truth to measure the imported labels with
+    # view --dataset: the robot dataset's third panel says there is no ground truth, not an all-zero one
+    assert [_third_panel_is_blank(p) for p in render_label_frames(tmp_path / "ds-imported", tmp_path / "view-imported", n=2)[:2]] == [True, True]
+    assert [_third_panel_is_blank(p) for p in render_label_frames(tmp_path / "ds-native", tmp_path / "view-native", n=2)[:2]] == [False, False]
     for log in logs:
         native = _labels(tmp_path / "ds-native" / "data" / f"shard-{log.stem}.parquet")
         imported = _labels(tmp_path / "ds-imported" / "data" / f"shard-{log.stem}.parquet")
@@ -109,6 +114,15 @@ def test_native_log_export_import_label_gives_the_native_labels(walk_logs, tmp_p
         assert both.sum() > 1000
         assert (native[both] == imported[both]).mean() >= 0.99
         assert abs(int((imported > 0).sum()) - int((native > 0).sum())) <= 0.01 * (native > 0).sum()
+
+
+def _third_panel_is_blank(picture: Path) -> bool:
+    """Whether the picture's ground-truth panel (its right third, below the caption) is the plain background."""
+    from l2m.pipeline.views.legend import BACKGROUND_BGR, STRIP_HEIGHT
+
+    image = cv2.imread(str(picture))
+    panel = image[STRIP_HEIGHT + 4 : STRIP_HEIGHT + 40, -image.shape[1] // 3 + 8 :]  # above the text
+    return bool((panel == BACKGROUND_BGR).all())
 
 
 def _labels(shard: Path) -> np.ndarray:
@@ -186,15 +200,19 @@ def test_the_import_reads_the_bag_once_and_its_recipe_is_the_sha256_of_those_byt
             assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
 
 
-def test_a_rosbag2_directory_is_hashed_from_the_import_read_but_its_metadata(robot_bag, tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("mode", ["NONE", "STORAGE", "MESSAGE", "FILE"])
+def test_a_rosbag2_directory_is_hashed_from_the_import_read_but_its_metadata(mode, robot_bag, tmp_path, capsys, monkeypatch):
     from l2m.datasets.mcap.reader import read_metadata
     from l2m.pipeline.ros2 import stream
     from rosbags.highlevel import AnyReader
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    bag = tmp_path / "robot"  # the same messages, rewritten by rosbags as a rosbag2 directory
-    with AnyReader([robot_bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader, Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+    bag = tmp_path / "robot"  # the same messages, rewritten by rosbags as a rosbag2 directory, compressed by `mode`
+    writer = Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP)
+    if mode != "NONE":
+        writer.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    with AnyReader([robot_bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader, writer:
         connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=reader.typestore) for c in reader.connections}
         for connection, t_ns, raw in reader.messages():
             writer.write(connections[connection.id], t_ns, raw)
@@ -202,7 +220,8 @@ def test_a_rosbag2_directory_is_hashed_from_the_import_read_but_its_metadata(rob
     file_sha256 = stream.file_sha256
     monkeypatch.setattr(stream, "file_sha256", lambda f: hashed_apart.append(f.name) or file_sha256(f))
     assert run(import_args(bag, tmp_path / "out"), capsys)[0] == 0
-    assert hashed_apart == ["metadata.yaml"]
+    # a bag of compressed files is read from rosbags' decompressed copies: its own files are hashed apart
+    assert hashed_apart == (sorted(p.name for p in bag.iterdir()) if mode == "FILE" else ["metadata.yaml"])
     recipe = json.loads(read_metadata(tmp_path / "out" / "robot.mcap")["l2m"]["config"])
     assert recipe["bag_sha256"] == stream.bag_sha256(bag)
     assert run(import_args(robot_bag, tmp_path / "file"), capsys)[0] == 0

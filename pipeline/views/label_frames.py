@@ -2,7 +2,8 @@
 
 Labels: navigable green, non-navigable red, unknown untouched. The ground-truth
 panel uses the same colours for the truly navigable and non-navigable pixels,
-to show what the labels got right, and how much they leave unknown.
+to show what the labels got right, and how much they leave unknown. A shard
+labelled from a robot's log (import-ros2) has none: its panel says so.
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 from l2m.datasets.encoding import NAVIGABLE, NON_NAVIGABLE
-from l2m.datasets.shards import decode_table, open_dataset
+from l2m.datasets.shards import decode_table, open_dataset, read_counts
 
-from .legend import framed, swatches
+from .legend import BACKGROUND_BGR, FONT, FONT_SCALE, TEXT_BGR, framed, swatches
 
 SCALE = 4  # upscaling of each panel (nearest neighbour: labels stay crisp)
 ALPHA = 0.55  # opacity of the label colours
@@ -35,12 +36,17 @@ def overlay(rgb: np.ndarray, navigable: np.ndarray, non_navigable: np.ndarray) -
     return out.round().astype(np.uint8)
 
 
-def label_panel(rgb: np.ndarray, label: np.ndarray, gt: np.ndarray, caption: str) -> np.ndarray:
-    """One frame's picture (BGR): RGB | labels over RGB | ground truth over RGB, with a caption above and the legend below."""
-    panels = [rgb, overlay(rgb, label == NAVIGABLE, label == NON_NAVIGABLE), overlay(rgb, gt, ~gt)]
+def label_panel(rgb: np.ndarray, label: np.ndarray, gt: np.ndarray | None, caption: str) -> np.ndarray:
+    """One frame's picture (BGR): RGB | labels over RGB | ground truth over RGB (None: a panel saying there is
+    none), with a caption above and the legend below."""
     h, w = rgb.shape[:2]
-    gap = np.full((h * SCALE, 4, 3), 255, np.uint8)
+    panels = [rgb, overlay(rgb, label == NAVIGABLE, label == NON_NAVIGABLE)] + ([] if gt is None else [overlay(rgb, gt, ~gt)])
     row = [cv2.resize(p, (w * SCALE, h * SCALE), interpolation=cv2.INTER_NEAREST) for p in panels]
+    if gt is None:
+        row.append(np.full((h * SCALE, w * SCALE, 3), BACKGROUND_BGR[::-1], np.uint8))
+        for k, line in enumerate(("no ground truth", "(a robot's log)")):
+            cv2.putText(row[2], line, (8, h * SCALE // 2 + 16 * k), FONT, FONT_SCALE, TEXT_BGR[::-1], 1, cv2.LINE_AA)
+    gap = np.full((h * SCALE, 4, 3), 255, np.uint8)
     body = cv2.cvtColor(np.hstack([row[0], gap, row[1], gap, row[2]]), cv2.COLOR_RGB2BGR)
     return framed(body, caption, [swatches(LEGEND, body.shape[1])])
 
@@ -87,7 +93,9 @@ def render_label_frames(dataset_dir: str | Path, out_dir: str | Path, n: int = 8
     for k, (_, _, shard, group, row, walk, step) in enumerate(chosen):
         table = pq.ParquetFile(dataset.shard_path(shard)).read_row_group(group, columns=["rgb", "label", "gt_navigability"])
         frame = decode_table(table.slice(row, 1), dataset.width, dataset.height)
-        picture = label_panel(frame["rgb"][0], frame["label"][0], frame["gt_navigability"][0], f"{walk} step {step}: rgb | labels | ground truth")
+        truth = read_counts(dataset.shard_path(shard))["extra"].get("ground_truth", True)  # False: labelled from a robot's log
+        gt, names = (frame["gt_navigability"][0], "ground truth") if truth else (None, "no ground truth")
+        picture = label_panel(frame["rgb"][0], frame["label"][0], gt, f"{walk} step {step}: rgb | labels | {names}")
         path = out / f"labels-{k:02d}-{walk}-s{step:03d}.png"
         cv2.imwrite(str(path), picture)
         paths.append(path)
