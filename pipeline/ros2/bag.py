@@ -2,8 +2,9 @@
 
 A bag is a rosbag2 directory (``metadata.yaml`` beside its ``.mcap`` files) or
 one ``.mcap`` file. The sqlite3 storage (``.db3``) is refused: its files are
-converted with ``ros2 bag convert`` (``storage_id: mcap``). Messages are read in
-file order, one at a time (the bag is never loaded whole).
+converted with ``ros2 bag convert`` (``storage_id: mcap``). :meth:`Bag.messages`
+streams messages through rosbags' reader (the bag is never loaded whole); the
+import's one read of a whole bag is :mod:`.stream`, which :meth:`Bag.decode` serves.
 """
 
 from __future__ import annotations

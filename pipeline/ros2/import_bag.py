@@ -11,8 +11,8 @@ with ``overwrite``), before anything is written.
 One read of the bag (docs/design.md, "ROS 2 bags"; :mod:`.stream`): its bytes
 are hashed as they are read, the small topics (``/tf_static``, the poses, the
 feedback, the walk starts) go into tracks, and every image is resized as it is
-read and spooled to an unnamed temporary file (the walk log's size, not the
-bag's). The log is written after the read, when the bag's sha256 (the recipe,
+read and spooled to an unnamed temporary file beside the log (uncompressed:
+48 kB a frame at 96x72, 3 % of a 640x480 RGB-D bag). The log is written after the read, when the bag's sha256 (the recipe,
 the map seed) and every pose are known, so memory does not grow with the bag.
 Only the first camera info is read before, for the image checks and the
 undistortion. A frame is a colour image and the depth image
@@ -440,8 +440,8 @@ def import_ros2(config: Ros2ImportConfig, bags: list[str | Path], out_dir: str |
     units = []
     for path, name in zip(paths, names):
         stored = _stored_recipe(out / name)
-        # a log is there: its recipe is checked against the bag's sha256, one read of the bag (an import hashes
-        # the bytes it reads, and a skip must not cost more than a read)
+        # Only a log that is there needs the bag's sha256 now, to skip or refuse it: a hash-only read of the bag.
+        # An import hashes the bytes it reads instead, so a new log costs one read of its bag.
         sha = bag_sha256(path) if stored is not None and path.exists() else ""
         if sha:
             is_done(str(out / name), stored, recipe(config, path, sha), overwrite=config.overwrite)  # refuses another recipe
