@@ -12,8 +12,13 @@ spooled images and the walk-log write.
 Best of a few repeats for the rate; ``frames_per_cpu_s`` divides by the
 process's CPU time instead of the wall clock. Target: >= 500 frames/s per core.
 
+rosbags' writer leaves the chunk CRCs out; rosbag2's own writer (and mcap's)
+writes them, and the import checks them (zlib's crc32 over every byte). So the
+smallest size is also imported as one ``.mcap`` rewritten by mcap's writer with
+chunk CRCs (``"chunk_crcs": true``).
+
 A last line compares the two ROS 2 decoders on the larger bag: rosbags (what
-import-ros2 uses) and mcap-ros2-support, messages/s over every message.
+import-ros2 uses to decode) and mcap-ros2-support, messages/s over every message.
 """
 
 from __future__ import annotations
@@ -93,6 +98,29 @@ def bag_for(frames: int) -> Path:
     return out
 
 
+def with_crcs(bag: Path) -> Path:
+    """``bag``'s MCAP rewritten as one ``.mcap`` by mcap's writer, with chunk CRCs (written once, then reused)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    out = bag.with_name(f"{bag.name}-crc.mcap")
+    if out.is_file():
+        return out
+    tmp = out.with_suffix(".tmp")
+    with open(next(bag.glob("*.mcap")), "rb") as src, open(tmp, "wb") as dst:
+        reader = make_reader(src)
+        summary = reader.get_summary()
+        writer = Writer(dst, compression=CompressionType.NONE, enable_crcs=True)
+        writer.start(profile="ros2", library="bench_import")
+        schemas = {i: writer.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()}
+        channels = {i: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata) for i, c in summary.channels.items()}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence)
+        writer.finish()
+    tmp.rename(out)
+    return out
+
+
 def run_once(bag: Path) -> dict:
     """Import ``bag`` in this process; the caller runs this in a fresh interpreter."""
     from l2m.pipeline.ros2.config import Ros2ImportConfig
@@ -157,12 +185,14 @@ def main() -> None:
     if args.run is not None:
         print(json.dumps(run_once(args.run)))
         return
-    for frames in args.frames:
-        bag = bag_for(frames)
+    bags = [(frames, bag_for(frames), False) for frames in args.frames]
+    bags.append((min(args.frames), with_crcs(bag_for(min(args.frames))), True))
+    for frames, bag, crcs in bags:
         out = subprocess.run([sys.executable, __file__, "--run", str(bag)], capture_output=True, text=True, check=True)
         figures = json.loads(out.stdout.strip().splitlines()[-1])
-        bag_mb = sum(p.stat().st_size for p in bag.iterdir()) / 1e6
-        print(json.dumps({"bench": "import-ros2", "source": f"{W}x{H}", "resolution": "96x72", "bag_frames": frames, "bag_mb": round(bag_mb, 1), **figures}), flush=True)
+        bag_mb = sum(p.stat().st_size for p in ([bag] if bag.is_file() else bag.iterdir())) / 1e6
+        print(json.dumps({"bench": "import-ros2", "source": f"{W}x{H}", "resolution": "96x72", "bag_frames": frames, "bag_mb": round(bag_mb, 1),
+                          "chunk_crcs": crcs, **figures}), flush=True)
     bag = bag_for(max(args.frames))
     print(json.dumps({"bench": "import-ros2-decode", "bag_frames": max(args.frames), **decoders(bag)}), flush=True)
 
