@@ -229,6 +229,22 @@ def test_a_rosbag2_directory_is_hashed_from_the_import_read_but_its_metadata(mod
     assert frames == [[(f.log_time_ns, f.pose, f.rgb.tobytes()) for f in w.frames] for w in read_walks(tmp_path / "file" / "robot.mcap")]
 
 
+def test_a_bag_that_changes_while_it_is_read_is_refused(robot_bag, tmp_path, capsys, monkeypatch):
+    from l2m.pipeline.ros2.import_bag import _BagImport
+
+    lens = _BagImport.lens
+
+    def another_camera_info(job):  # as if the bag were rewritten between the first camera info and the read
+        full, undistorter = lens(job)
+        job.info.k = job.info.k * 1.01
+        return full, undistorter
+
+    monkeypatch.setattr(_BagImport, "lens", another_camera_info)
+    code, _, err = run(import_args(robot_bag, tmp_path / "out"), capsys)
+    assert code == 2 and err.count("\n") == 1 and "changed while it was read" in err and str(robot_bag) in err
+    assert not (tmp_path / "out").exists()
+
+
 def _truncated(path: Path) -> Path:
     data = write_bag(path.with_name("whole.mcap")).read_bytes()
     path.write_bytes(data[: len(data) // 2])

@@ -247,7 +247,7 @@ class _BagImport:
             if topic == cfg.walk_start_topic:
                 self.walk_starts.append(t_ns)
         self.sha256 = read.sha256
-        if info is None or _lens(self.bag.decode(cfg.camera_info_topic, info[1])) != _lens(self.info):
+        if info is None or not _same_camera(self.bag.decode(cfg.camera_info_topic, info[1]), self.info):
             raise Ros2Error(f"{self.where(cfg.camera_info_topic)}: the bag changed while it was read (its first camera info differs)")
         for _, transforms in sorted(static, key=lambda s: s[0]):  # in reading order: a later link replaces an earlier one
             for tr in transforms:
@@ -358,9 +358,10 @@ def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig) -> dict
     return job.counts | {"camera": camera, "bag_sha256": job.sha256}
 
 
-def _lens(info: Any) -> tuple:
-    """What the import takes from a camera info: size, K, distortion, frame."""
-    return int(info.width), int(info.height), tuple(np.asarray(info.k).tolist()), tuple(np.asarray(info.d).tolist()), info.distortion_model, info.header.frame_id
+def _same_camera(a: Any, b: Any) -> bool:
+    """Whether two camera infos agree in what the import takes from one: size, K, distortion, frame."""
+    same = (int(a.width), int(a.height), a.distortion_model, a.header.frame_id) == (int(b.width), int(b.height), b.distortion_model, b.header.frame_id)
+    return same and np.array_equal(a.k, b.k, equal_nan=True) and np.array_equal(a.d, b.d, equal_nan=True)
 
 
 def _write_frames(job: _BagImport, log: WalkLogWriter, frames) -> None:
