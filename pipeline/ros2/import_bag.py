@@ -12,11 +12,11 @@ One read of the bag (docs/design.md, "ROS 2 bags"; :mod:`.stream`): its bytes
 are hashed as they are read, the small topics (``/tf_static``, the poses, the
 feedback, the walk starts) go into tracks, and every image is resized as it is
 read and spooled to an unnamed temporary file beside the log (uncompressed:
-48 kB a frame at 96x72, 3 % of a 640x480 RGB-D bag). The log is written after the read, when the bag's sha256 (the recipe,
-the map seed) and every pose are known, so memory does not grow with the bag.
-Only the first camera info is read before, for the image checks and the
-undistortion. A frame is a colour image and the depth image
-nearest its ``header.stamp`` (within ``pair_tolerance``), at the pose
+48 kB a frame at 96x72, 3 % of a 640x480 RGB-D bag). The log is written after
+the read, when the bag's sha256 (the recipe, the map seed) and every pose are
+known, so memory does not grow with the bag. Only the first camera info is read
+before, for the image checks and the undistortion. A frame is a colour image
+and the depth image nearest its ``header.stamp`` (within ``pair_tolerance``), at the pose
 interpolated to that stamp; its log time is the colour stamp. The depth, along
 the optical axis in the bag, becomes the contract's range
 (:meth:`l2m.sim.camera.PinholeCamera.range_from_axial`).
@@ -223,6 +223,8 @@ class _BagImport:
         info: tuple[Key, bytes] | None = None  # the first camera info, decoded once the read is over
         read = BagRead(self.bag, topics)
         for key, topic, t_ns, raw in read:
+            if topic == cfg.walk_start_topic:
+                self.walk_starts.append(t_ns)
             if topic == cfg.camera_info_topic:
                 if info is None or key < info[0]:
                     info = (key, bytes(raw))
@@ -244,8 +246,6 @@ class _BagImport:
                 value = float(msg.data)  # Bool True = 1.0; a Float32 damage
                 if value > 0:
                     self.feedback.append((t_ns, feedback[topic], value))
-            if topic == cfg.walk_start_topic:
-                self.walk_starts.append(t_ns)
         self.sha256 = read.sha256
         if info is None or not _same_camera(self.bag.decode(cfg.camera_info_topic, info[1]), self.info):
             raise Ros2Error(f"{self.where(cfg.camera_info_topic)}: the bag changed while it was read (its first camera info differs)")
@@ -275,8 +275,8 @@ class _BagImport:
         image = undistorter.depth(image) if undistorter else image
         return np.multiply(depth_metres(resize_depth(image, *size), msg.encoding), range_per_axial, dtype=np.float32)
 
-    def camera(self, full: PinholeCamera) -> PinholeCamera:
-        """The walk log's camera: ``full`` resized, on the mount of the ``/tf_static`` chain to the image's frame."""
+    def camera(self) -> PinholeCamera:
+        """The walk log's camera: the camera info's, resized, on the mount of the ``/tf_static`` chain to the image's frame."""
         translation, rotation = self.tree.chain(self.config.base_frame, self.info.header.frame_id, self.where(self.config.camera_info_topic))
         mount = PinholeCamera.mount_from_transform((translation[0], translation[1], translation[2] + self.config.base_height), rotation)
         info = self.info
@@ -343,7 +343,7 @@ def import_bag(bag_path: Path, log_path: Path, config: Ros2ImportConfig) -> dict
         with atomic_path(log_path) as tmp, tempfile.TemporaryFile(dir=tmp.parent, buffering=0) as file:
             spool = _Spool(file, *config.camera_size)
             job.read(spool, full, undistorter)
-            small = job.camera(full)
+            small = job.camera()
             map_seed = config.map_seed if config.map_seed >= 0 else int(job.sha256[:8], 16) % 10_000
             with WalkLogWriter(tmp, camera=small, map_seed=map_seed, config=recipe(config, bag_path, job.sha256), ground_truth=False) as log:
                 _write_frames(job, log, job.frames(spool))
