@@ -1,7 +1,13 @@
 """Evaluation replays: a walk log plus what the planner thought, step by step (docs/design.md §4).
 
 A replay is a walk log written by :class:`ReplayWriter`, the collect stage's
-:class:`~l2m.datasets.walk_log.WalkLogWriter` with four more topics:
+:class:`~l2m.datasets.walk_log.WalkLogWriter`, one episode (one walk) per file, one
+tick per step: a camera frame every ``replay_every`` steps and a motion tick
+(poses, monsters, the step's action, feedback and events; no images) at the steps
+between, so every message of a step has the step's sim time as its log time. Its
+``/walk/events`` schema (``l2m.EpisodeEvent``) adds how the episode ended:
+``reached``, ``died``, ``timeout``, ``stuck`` or ``stopped``
+(:meth:`~l2m.pipeline.evaluation.scoring.EpisodeScore.end_kind`). And five more topics:
 
 | topic | schema | content |
 |---|---|---|
@@ -189,8 +195,11 @@ class PlanLogWriter(WalkLogWriter):
 
 
 class ReplayWriter(WalkLogWriter):
-    """A walk log with the /nav/ topics. Call :meth:`write_nav` for a step before its ``write_frame``
-    (or ``write_motion``)."""
+    """A walk log with the /nav/ topics, whose events also say how an episode ended (``topics.REPLAY_END_KINDS``).
+    Call :meth:`write_nav` for a step before its ``write_frame`` (or ``write_motion``)."""
+
+    CONTRACT = T.REPLAY_TOPICS
+    EVENT_KINDS = T.REPLAY_EVENT_KINDS
 
     def __init__(self, path: str | Path, **options) -> None:
         """Same options as :class:`WalkLogWriter`."""

@@ -14,7 +14,8 @@ x right, y down, z forward, at the mount height). The odometry frame equals the
 world frame at each walk's reset, so both poses share the ``world`` root.
 
 Log time of every message = ``LOG_EPOCH_NS + tick * STEP_NS`` where ``tick``
-counts frames within the file: logs are byte-deterministic.
+counts frames within the file (in a replay, every step: its frames and the motion
+ticks between them, so a step's log time is its sim time): logs are byte-deterministic.
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ WALK_PLAN = "/walk/plan"  # active walks only: the planned path, once per walk
 
 EVENT_KINDS = ("start", "damage", "bump", "reached", "timeout", "stuck")
 END_KINDS = ("reached", "timeout", "stuck")
+# An evaluation replay's episode also ends by death or by a person stopping it (pipeline/evaluation/episode.py);
+# its events get their own schema, so a walk log keeps its bytes.
+REPLAY_END_KINDS = ("reached", "died", "timeout", "stuck", "stopped")
+REPLAY_EVENT_KINDS = ("start", "damage", "bump", *REPLAY_END_KINDS)
 
 _ACTION_SCHEMA = {
     "title": "l2m.Action",
@@ -83,19 +88,24 @@ _FEEDBACK_SCHEMA = {
     },
     "required": ["walk_id", "step", "damage", "bump", "health"],
 }
-_EVENT_SCHEMA = {
-    "title": "l2m.WalkEvent",
-    "description": "Walk start and end, damage and bumps.",
-    "type": "object",
-    "properties": {
-        "walk_id": {"type": "string"},
-        "walk_index": {"type": "integer"},
-        "step": {"type": "integer"},
-        "kind": {"type": "string", "enum": list(EVENT_KINDS)},
-        "damage": {"type": "number"},
-    },
-    "required": ["walk_id", "walk_index", "step", "kind", "damage"],
-}
+def _event_schema(title: str, description: str, kinds: tuple[str, ...]) -> dict:
+    return {
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {
+            "walk_id": {"type": "string"},
+            "walk_index": {"type": "integer"},
+            "step": {"type": "integer"},
+            "kind": {"type": "string", "enum": list(kinds)},
+            "damage": {"type": "number"},
+        },
+        "required": ["walk_id", "walk_index", "step", "kind", "damage"],
+    }
+
+
+_EVENT_SCHEMA = _event_schema("l2m.WalkEvent", "Walk start and end, damage and bumps.", EVENT_KINDS)
+_REPLAY_EVENT_SCHEMA = _event_schema("l2m.EpisodeEvent", "Episode start and end (how it ended), damage and bumps.", REPLAY_EVENT_KINDS)
 
 
 @dataclass(frozen=True)
@@ -139,9 +149,11 @@ PLAN_TOPICS: tuple[TopicSpec, ...] = (
 )
 TOPIC_SPECS: dict[str, TopicSpec] = {spec.topic: spec for spec in TOPICS + PLAN_TOPICS}
 REQUIRED_TOPICS: tuple[str, ...] = tuple(spec.topic for spec in TOPICS if spec.required)
+# An evaluation replay's contract: the walk log's, with the episode's event kinds on /walk/events.
+REPLAY_TOPICS: tuple[TopicSpec, ...] = tuple(_json(EVENTS, _REPLAY_EVENT_SCHEMA, True) if spec.topic == EVENTS else spec for spec in TOPICS)
 
 PROTO_CLASSES = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, SceneUpdate, PoseInFrame, RawImage, FrameTransforms, Grid)}
-JSON_SCHEMAS = {s["title"]: s for s in (_ACTION_SCHEMA, _FEEDBACK_SCHEMA, _EVENT_SCHEMA)}
+JSON_SCHEMAS = {s["title"]: s for s in (_ACTION_SCHEMA, _FEEDBACK_SCHEMA, _EVENT_SCHEMA, _REPLAY_EVENT_SCHEMA)}
 
 
 def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:

@@ -39,7 +39,8 @@ METADATA_NAME = "l2m"  # keys: map_seed, config (JSON), code_version; ground_tru
 GROUND_TRUTH_KEY = "ground_truth"
 COUNTS_NAME = "l2m.counts"  # written at finish: walks, frames, and event counts
 LIBRARY = f"l2m/{l2m.__version__}"
-FRAME_TOPICS = (T.RGB, T.DEPTH, T.ODOMETRY, T.FEEDBACK)  # a tick with all of these is a frame; with none, a motion tick
+FRAME_TOPICS = (T.RGB, T.DEPTH, T.ODOMETRY, T.FEEDBACK)  # the topics of every frame
+SENSOR_TOPICS = (T.RGB, T.DEPTH, T.ODOMETRY)  # a tick with none of these is a motion tick (see WalkLogWriter.write_motion)
 
 
 def walk_id(map_seed: int, walk_index: int) -> str:
@@ -54,6 +55,12 @@ class WalkEvent:
     step: int
     kind: str
     damage: float = 0.0
+
+
+def step_events(step: int, feedback: Feedback) -> list[WalkEvent]:
+    """The events a step's feedback reports: ``damage`` (with the health lost), then ``bump``."""
+    damage = [WalkEvent(step, "damage", float(feedback.damage))] if feedback.damage > 0 else []
+    return damage + ([WalkEvent(step, "bump")] if feedback.bump else [])
 
 
 @dataclass(frozen=True)
@@ -84,7 +91,8 @@ class Frame:
 
 @dataclass(frozen=True)
 class Walk:
-    """One walk: its frames and events. ``camera`` is rebuilt from the logged calibration ``K``."""
+    """One walk: its frames and events (a replay's events of the steps between its frames too).
+    ``camera`` is rebuilt from the logged calibration ``K``."""
 
     walk_id: str
     map_seed: int
@@ -99,6 +107,9 @@ class Walk:
 class WalkLogWriter:
     """Write one walk log. Use as a context manager; :meth:`finish` is safe to call twice.
 
+    ``CONTRACT`` and ``EVENT_KINDS``: the topics it registers and the event kinds it takes (a replay's
+    :class:`~l2m.datasets.replay_log.ReplayWriter` has its own).
+
     path: the file to write (collect passes ``atomic_path``'s temporary name)
     camera: the camera model of every frame
     map_seed, config: recorded in the ``l2m`` metadata with the code version
@@ -109,6 +120,9 @@ class WalkLogWriter:
     ground_truth: False for a log without ground truth (a robot's, imported): frames are written with
         ``info=None``, and the ``l2m`` metadata says ``ground_truth: false`` so that readers know
     """
+
+    CONTRACT: tuple[T.TopicSpec, ...] = T.TOPICS
+    EVENT_KINDS: tuple[str, ...] = T.EVENT_KINDS
 
     def __init__(
         self,
@@ -142,7 +156,7 @@ class WalkLogWriter:
         if not ground_truth:
             metadata[GROUND_TRUTH_KEY] = "false"
         self._writer.add_metadata(METADATA_NAME, metadata)
-        self._channels = codec.register_topics(self._writer, T.TOPICS + tuple(extra_topics))
+        self._channels = codec.register_topics(self._writer, self.CONTRACT + tuple(extra_topics))
         self._tick = 0
         self._stamp_ns: int | None = None  # the next frame's log time, when the caller sets it (see stamp)
         self._last_ns: int | None = None
@@ -151,7 +165,7 @@ class WalkLogWriter:
         self._walk_index = 0
         self._frame_step: int | None = None  # a frame begun and not yet ended (see begin_frame)
         self._frame_monsters: np.ndarray | None = None
-        self.counts = {"walks": 0, "frames": 0} | {kind: 0 for kind in T.EVENT_KINDS if kind != "start"}
+        self.counts = {"walks": 0, "frames": 0} | {kind: 0 for kind in self.EVENT_KINDS if kind != "start"}
         self._finished = False
 
     def __enter__(self) -> WalkLogWriter:
@@ -243,9 +257,40 @@ class WalkLogWriter:
         """The second half of :meth:`write_frame`: the action (None ends the walk unless ``last`` is False), the monsters, the events."""
         if self._frame_step is None:
             raise RuntimeError("end_frame without begin_frame")
+        self._end_tick(action, events)
+        self.counts["frames"] += 1
+        self._unflushed += 1
+        ends = action is None if last is None else last
+        if ends:
+            self._walk_id = None
+        if ends or self._unflushed >= self._flush_every:
+            self._writer.flush()
+            self._unflushed = 0
+
+    def write_motion(self, step: int, obs: Observation, feedback: Feedback, info: StepInfo, action: int, events: Sequence[WalkEvent] = ()) -> None:
+        """Log a step that is not a frame, at the next tick: the poses (``/tf``), the step's feedback, its action,
+        the monsters and its events; no images.
+
+        A replay logs every k-th step as a frame and the steps between this way:
+        the 3D view moves at the simulation's rate, and the action, feedback and events of
+        every step are there at the step's own log time, for a few per cent of a frame's bytes
+        (the noisy depth image dominates those). :func:`read_walks` takes such a tick's events and no frame.
+        """
+        if self._walk_id is None:
+            raise RuntimeError("write_motion before begin_walk")
+        if self._frame_step is not None:
+            raise RuntimeError("write_motion inside a begun frame")
+        t = self.log_time_ns
+        self._add(T.TF, t, self._encoder.transforms(obs.odometry, info.true_pose, t))
+        self._add(T.FEEDBACK, t, codec.feedback_json(self._walk_id, step, feedback.damage, feedback.bump, feedback.health))
+        self._frame_step, self._frame_monsters = step, info.monsters
+        self._end_tick(action, events)
+
+    def _end_tick(self, action: int | None, events: Sequence[WalkEvent]) -> None:
+        """Log the begun tick's action (None: none), monsters and events; move to the next tick."""
         for event in events:
-            if event.kind not in T.EVENT_KINDS[1:]:  # "start" is begin_walk's
-                raise ValueError(f"event kind must be one of {', '.join(T.EVENT_KINDS[1:])}, got {event.kind!r}")
+            if event.kind not in self.EVENT_KINDS[1:]:  # "start" is begin_walk's
+                raise ValueError(f"event kind must be one of {', '.join(self.EVENT_KINDS[1:])}, got {event.kind!r}")
         t = self.log_time_ns
         if action is not None:
             self._add(T.ACTION, t, codec.action_json(self._walk_id, self._frame_step, action))
@@ -257,30 +302,6 @@ class WalkLogWriter:
             self.counts[event.kind] += 1
         self._tick += 1
         self._last_ns, self._stamp_ns = t, None
-        self.counts["frames"] += 1
-        self._unflushed += 1
-        ends = action is None if last is None else last
-        if ends:
-            self._walk_id = None
-        if ends or self._unflushed >= self._flush_every:
-            self._writer.flush()
-            self._unflushed = 0
-
-    def write_motion(self, obs: Observation, info: StepInfo) -> None:
-        """Log a step that is not a frame: only the poses (``/tf``) and the monsters, at the next tick.
-
-        A replay logs every k-th step as a frame and the steps between this way:
-        the 3D view moves at the simulation's rate for a few per cent of a frame's
-        bytes (the noisy depth image dominates those). :func:`read_walks` passes over such ticks.
-        """
-        if self._walk_id is None:
-            raise RuntimeError("write_motion before begin_walk")
-        if self._frame_step is not None:
-            raise RuntimeError("write_motion inside a begun frame")
-        t = self.log_time_ns
-        self._add(T.TF, t, self._encoder.transforms(obs.odometry, info.true_pose, t))
-        self._add(T.MONSTERS, t, self._encoder.monsters(info.monsters, t))
-        self._tick += 1
 
     def finish(self) -> None:
         """Write the counts, the summary and the footer, and close the file."""
@@ -342,9 +363,13 @@ class _WalkAssembler:
                     raise LogError(f"{where}: {T.TF} lacks the agent -> camera transform")
                 camera, K = _camera_from_calibration(self.calibration, mount, where)
                 self.walk = Walk(ev["walk_id"], self.map_seed, int(ev["walk_index"]), camera, K, [], [], self.path.name)
+        if not any(t in msgs for t in SENSOR_TOPICS):  # a motion tick (see WalkLogWriter.write_motion): its events, no frame
+            if events:
+                if self.walk is None:
+                    raise LogError(f"{where}: events before any walk start event")
+                self._add_events(events)
+            return done
         missing = [t for t in FRAME_TOPICS if t not in msgs]
-        if len(missing) == len(FRAME_TOPICS) and not events:
-            return done  # a motion tick (see WalkLogWriter.write_motion): poses between frames, no frame
         if self.ground_truth:
             missing += [t for t in (T.NAVIGABILITY, T.TF) if t not in msgs]
         if missing:
@@ -354,9 +379,12 @@ class _WalkAssembler:
         if self.walk is None:
             raise LogError(f"{where}: frame before any walk start event")
         self.walk.frames.append(self._frame(t_ns, msgs, where))
-        self.walk.events.extend(WalkEvent(int(e["step"]), e["kind"], float(e["damage"])) for e in events if e["kind"] != "start")
+        self._add_events(events)
         self.frames_done += 1
         return done
+
+    def _add_events(self, events: list[dict]) -> None:
+        self.walk.events.extend(WalkEvent(int(e["step"]), e["kind"], float(e["damage"])) for e in events if e["kind"] != "start")
 
     def _frame(self, t_ns: int, msgs: dict[str, list[bytes]], where: str) -> Frame:
         walk = self.walk
@@ -448,7 +476,7 @@ def read_walks(path: str | Path, *, ground_truth: bool = False) -> Iterator[Walk
         if last is not None:
             yield last
         if not stream.complete:
-            partial = last is not None and not any(e.kind in T.END_KINDS for e in last.events)
+            partial = last is not None and not any(e.kind in T.REPLAY_END_KINDS for e in last.events)  # a walk log's ends and a replay's
             whole = assembler.walks_done - partial
             cut_walk = f", and {len(last.frames)} frames of walk {last.walk_id} it cuts" if partial else ""
             warnings.warn(

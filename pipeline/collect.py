@@ -32,7 +32,7 @@ from l2m.datasets.manifest import sha256_file
 from l2m.datasets.mcap.reader import read_metadata
 from l2m.datasets.replay_log import PlanLogWriter
 from l2m.errors import L2MError, invalid
-from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter
+from l2m.datasets.walk_log import COUNTS_NAME, METADATA_NAME, WalkEvent, WalkLogWriter, step_events
 from l2m.sim.camera import PinholeCamera
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
@@ -217,13 +217,7 @@ def _run_walk(env: Env, log: WalkLogWriter, config: CollectConfig, map_seed: int
     step = 0
     while True:
         action, end = policy.act(obs, feedback) if goal is not None else (None, "stuck")
-        events = []
-        if feedback.damage > 0:
-            events.append(WalkEvent(step, "damage", float(feedback.damage)))
-        if feedback.bump:
-            events.append(WalkEvent(step, "bump"))
-        if end:
-            events.append(WalkEvent(step, end))
+        events = step_events(step, feedback) + ([WalkEvent(step, end)] if end else [])
         log.write_frame(step, obs, feedback, info, action, events)
         if action is None:
             return

@@ -255,10 +255,11 @@ def _episode(config: PlayConfig, unit: Unit, commands: CommandQueue, server: Liv
                 ended = "reached" if score.reached_at is not None else "damage"
                 pending = []
                 break
+        ran_out = ended == "budget"
         if begun:  # the person quit while looking at this frame (already scored and mapped): it is the last one
-            recorder.end(None, episode.end_kind)
+            recorder.end(None, episode.end_kind(ran_out))
         else:
-            episode.close()
+            episode.close(ran_out)
     result = score.result(
         agent=config.agent, map_seed=config.map, run=config.run, seed=episode.seed, steps=len(played), agent_map_area=agent.map.explored_area()
     )  # fmt: skip

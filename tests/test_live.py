@@ -157,6 +157,7 @@ def test_a_scripted_human_gives_the_same_replay_bytes_twice(tmp_path):
     assert first["human"]["commands"] == 5 and first["human"]["env_steps"] == 6 and first["human"]["ended"] == "actions_end"
     walk = next(read_walks(tmp_path.joinpath("a", *replay)))
     assert [ACTIONS[f.action] for f in walk.frames[:-1]] == ["forward", "left", "right", "forward", "forward", "right"]
+    assert walk.events[-1].kind == "stopped"  # the actions file ran out before the budget
     with open(tmp_path.joinpath("a", *replay), "rb") as f:
         assert {c.topic for c in make_reader(f).get_summary().channels.values()} >= {T.RGB, replay_log.COSTMAP, T.SCENE}
     # the .actions file replays the run

@@ -1,4 +1,5 @@
-"""Replays: the /nav/ topics round-trip through an MCAP walk log, and the replay layout shows them."""
+"""Replays: the /nav/ topics round-trip through an MCAP walk log, the replay layout shows them, every step is
+logged at its own log time, and the end event says how the episode ended."""
 
 from __future__ import annotations
 
@@ -7,11 +8,18 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 from l2m.datasets import replay_log as N
 from l2m.datasets import topics as T
 from l2m.datasets.walk_log import read_walks
+from l2m.pipeline.evaluate import run_unit
+from l2m.pipeline.evaluation.protocol import EvalConfig
+from l2m.pipeline.evaluation.scoring import EpisodeScore
+from l2m.pipeline.evaluation.units import Unit
 from l2m.sim.camera import PinholeCamera
-from l2m.sim.types import Feedback, Observation, StepInfo
+from l2m.sim.env import Env
+from l2m.sim.mapgen import generate_map
+from l2m.sim.types import FORWARD, LEFT, EnvConfig, Feedback, Observation, StepInfo
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -86,3 +94,77 @@ def test_the_logged_plan_keeps_its_corners_and_drops_points_in_between():
     there_and_back = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0]])
     assert N.path_corners(there_and_back).tolist() == there_and_back.tolist()  # the reversal is a corner
     assert N.path_corners(path[:2]).tolist() == path[:2].tolist()
+
+
+def _episode(out, task: str, agent: str, **settings):
+    """One protocol episode on map 1000 with its replay; its result and the replay's JSON messages, read by mcap's reader,
+    as topic -> [(the tick of its log time, the message)]."""
+    config = EvalConfig(maps="1000", tasks=(task,), runs=1, **settings)
+    unit = Unit(task, 1000, agent=agent, out_dir=str(out), config=config)
+    result = run_unit(unit)
+    messages: dict[str, list] = {T.ACTION: [], T.FEEDBACK: [], T.EVENTS: [], T.RGB: []}
+    with open(unit.replay_path(), "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=list(messages)):
+            body = message.data if channel.topic == T.RGB else json.loads(message.data)
+            messages[channel.topic].append(((message.log_time - T.LOG_EPOCH_NS) // T.STEP_NS, body))
+    return result, messages
+
+
+@pytest.fixture(scope="module")
+def dying_episode(tmp_path_factory):
+    """Exploration on map 1000 that the frontier agent ends by damage (lava) at step 93 of 300."""
+    return _episode(tmp_path_factory.mktemp("died"), "exploration", "frontier", exploration_steps=300, exploration_max_damage=40.0)
+
+
+def test_every_step_logs_one_action_one_feedback_and_its_events_at_its_own_log_time(dying_episode):
+    result, messages = dying_episode
+    steps = result["steps"]
+    assert [(tick, m["step"]) for tick, m in messages[T.FEEDBACK]] == [(k, k) for k in range(steps + 1)]  # steps 0 (reset) .. the last
+    assert [(tick, m["step"]) for tick, m in messages[T.ACTION]] == [(k, k) for k in range(steps)]  # none after the last frame
+    assert [tick for tick, _ in messages[T.RGB]] == [*range(0, steps, EvalConfig().replay_every), steps]  # the camera stays at --replay-every
+    damaged = [m["step"] for _, m in messages[T.FEEDBACK] if m["damage"] > 0]
+    bumped = [m["step"] for _, m in messages[T.FEEDBACK] if m["bump"]]
+    events = [(tick, m["step"], m["kind"]) for tick, m in messages[T.EVENTS]]
+    assert len(damaged) >= 2 and [s for t, s, k in events if k == "damage"] == damaged  # each damage at its step, not its block's frame
+    assert [s for _, s, k in events if k == "bump"] == bumped
+    assert all(tick == step for tick, step, _ in events)
+    assert sum(m["damage"] for _, m in messages[T.EVENTS]) == result["damage"]
+
+
+def test_an_episode_ended_by_damage_ends_died(dying_episode):
+    result, messages = dying_episode
+    assert result["steps"] < 300 and result["damage"] >= 40.0
+    *_, (tick, end) = messages[T.EVENTS]
+    assert (end["kind"], end["step"], tick) == ("died", result["steps"], result["steps"])
+
+
+def test_an_episode_whose_budget_runs_out_ends_timeout(tmp_path):
+    result, messages = _episode(tmp_path, "navigation", "nav", navigation_steps=25)
+    assert not result["reached"] and result["travelled"] > 1.0
+    *_, (tick, end) = messages[T.EVENTS]
+    assert (end["kind"], end["step"], tick) == ("timeout", 25, 25)
+
+
+def test_stuck_is_no_progress_over_the_agents_window_and_a_person_stopping_is_stopped():
+    """Ground truth decides: turning in place for the whole no-progress window is stuck, unless the agent holds at
+    where it believed its goal was (drift); walking out of it is a timeout; an episode that ends early was stopped."""
+    config = EvalConfig()
+    window = config.agent.progress_timeout
+    world = generate_map(1000)
+    env = Env(world, EnvConfig(monsters=False))
+
+    def score_after(actions):
+        _, info = env.reset(seed=0)
+        score = EpisodeScore(config, "navigation", world, env.camera, info)
+        for k, action in enumerate(actions, 1):
+            prev = info.true_pose
+            _, feedback, info = env.step(action)
+            assert not score.moved(prev, feedback, info, k)
+        return score
+
+    turning = score_after([FORWARD] * 4 + [LEFT] * window)
+    assert turning.end_kind(ran_out=True) == "stuck"
+    assert turning.end_kind(ran_out=True, believed_arrived=True) == "timeout"
+    assert turning.end_kind(ran_out=False) == "stopped"
+    assert score_after([LEFT] * 10).end_kind(ran_out=True) == "stuck"  # shorter than the window: the whole episode
+    assert score_after([LEFT] * (window - 4) + [FORWARD] * 4).end_kind(ran_out=True) == "timeout"  # 1 m ahead at the end

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ from l2m.datasets import topics as T
 from l2m.datasets.errors import DatasetError, LogError, TruncatedLogWarning
 from l2m.datasets.mcap import codec, scene
 from l2m.datasets.mcap.reader import read_metadata
-from l2m.datasets.walk_log import WalkEvent, WalkLogWriter, read_walks, walk_id
+from l2m.datasets.walk_log import WalkEvent, WalkLogWriter, read_walks, step_events, walk_id
 from l2m.sim.camera import PinholeCamera, camera_to_world
 from l2m.sim.types import Feedback, Observation, StepInfo
 from l2m.sim.world import Floor, WorldMap
@@ -87,26 +88,37 @@ def test_round_trip_frames_events_and_camera(tmp_path):
         assert np.diff([f.log_time_ns for f in walk.frames]).tolist() == [T.STEP_NS] * (len(frames) - 1)
 
 
-def test_motion_ticks_between_frames_are_passed_over(tmp_path):
+def test_motion_ticks_between_frames_carry_their_step_and_no_frame(tmp_path):
     path = tmp_path / "log.mcap"
     rng = np.random.default_rng(1)
     with WalkLogWriter(path, camera=CAMERA, map_seed=7, config={}, flush_every=2) as log:
         log.begin_walk(0)
         for step in range(7):
-            obs, info, fb = synthetic_frame(rng, step)
+            obs, info, fb = synthetic_frame(rng, step)  # damage at step 3, a bump at step 2
             if step % 3 == 0 or step == 6:
-                log.write_frame(step, obs, fb, info, None if step == 6 else 0, [WalkEvent(step, "timeout")] if step == 6 else [])
+                end = [WalkEvent(step, "timeout")] if step == 6 else []
+                log.write_frame(step, obs, fb, info, None if step == 6 else 0, step_events(step, fb) + end)
             else:
-                log.write_motion(obs, info)
+                log.write_motion(step, obs, fb, info, step % 3, step_events(step, fb))
         with pytest.raises(RuntimeError, match="before begin_walk"):
-            log.write_motion(obs, info)
+            log.write_motion(7, obs, fb, info, 0)
     (walk,) = read_walks(path, ground_truth=True)
     assert [f.step for f in walk.frames] == [0, 3, 6]
     assert [(f.log_time_ns - walk.frames[0].log_time_ns) // T.STEP_NS for f in walk.frames] == [0, 3, 6]
+    assert walk.events == [WalkEvent(2, "bump"), WalkEvent(3, "damage", 20.0), WalkEvent(6, "timeout")]  # the motion tick's bump too
     with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        steps = {topic: [] for topic in (T.ACTION, T.FEEDBACK, T.EVENTS)}
+        for _, channel, message in reader.iter_messages(topics=list(steps)):
+            msg = json.loads(message.data)
+            if msg.get("kind") != "start":
+                steps[channel.topic].append(((message.log_time - T.LOG_EPOCH_NS) // T.STEP_NS, msg["step"]))
     counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
-    assert counts[T.TF] == counts[T.MONSTERS] == 7 and counts[T.RGB] == counts[T.ODOMETRY] == 3
+    assert counts[T.TF] == counts[T.MONSTERS] == counts[T.FEEDBACK] == 7 and counts[T.RGB] == counts[T.ODOMETRY] == 3
+    # every step's action, feedback and events at that step's log time
+    assert steps[T.ACTION] == [(k, k) for k in range(6)] and steps[T.FEEDBACK] == [(k, k) for k in range(7)]
+    assert steps[T.EVENTS] == [(2, 2), (3, 3), (6, 6)]
 
 
 def test_ground_truth_only_on_request(tmp_path):

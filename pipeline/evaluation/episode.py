@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from l2m.datasets.files import atomic_path
 from l2m.datasets.replay_log import ReplayWriter
-from l2m.datasets.walk_log import WalkEvent
+from l2m.datasets.walk_log import WalkEvent, step_events
 from l2m.sim.env import Env
 from l2m.sim.mapgen import generate_map
 from l2m.sim.types import Feedback
@@ -96,20 +96,19 @@ class Episode:
         prev = self.info.true_pose
         self.obs, self.feedback, self.info = self.env.step(action)
         self.steps += 1
-        ended = self.score.moved(prev, self.feedback, self.info, self.steps if count is None else count)
-        if self.recorder is not None:
-            self.recorder.events(self.steps, self.feedback)
-        return ended
+        return self.score.moved(prev, self.feedback, self.info, self.steps if count is None else count)
 
-    @property
-    def end_kind(self) -> str:
-        return "reached" if self.score.reached_at is not None else "timeout"
+    def end_kind(self, ran_out: bool) -> str:
+        """How the episode ended (:meth:`~.scoring.EpisodeScore.end_kind`; ``ran_out``: its budget is spent)."""
+        agent = self.agent
+        holding = self.navigation and agent.goal is not None and self.score.believed_arrived(agent.pose, agent.goal)
+        return self.score.end_kind(ran_out, believed_arrived=holding)
 
-    def close(self) -> None:
-        """Score the last observation and write the replay's last frame (with the end event)."""
+    def close(self, ran_out: bool) -> None:
+        """Score the last observation and write the replay's last frame (with the end event; ``ran_out``: the budget is spent)."""
         self.score.observe(self.obs, self.info, sample=False)
         if self.recorder is not None:
-            self.recorder.finish(self.steps, self.obs, self.feedback, self.info, self.agent, self.end_kind)
+            self.recorder.finish(self.steps, self.obs, self.feedback, self.info, self.agent, self.end_kind(ran_out))
 
     def result(self) -> dict[str, Any]:
         """The episode's result JSON (:meth:`~.scoring.EpisodeScore.result`), for an agent with a pose estimate."""
@@ -142,7 +141,7 @@ def run_episodes(units: list[Unit] | tuple[Unit, ...], live=None, record: list[b
                 if e.recorder is not None:
                     e.recorder.frame(e.steps, e.obs, e.feedback, e.info, action, e.agent)
                 if e.step(action) or e.steps == e.budget:
-                    e.close()
+                    e.close(ran_out=e.steps == e.budget)
                 else:
                     still.append(e)
             running = still
@@ -165,12 +164,13 @@ def _predict(episodes: list[Episode], inputs: list[np.ndarray | None]) -> list[n
 
 
 class EpisodeRecorder:
-    """Feeds one episode's replay, one tick a step: a frame (the sensors, the action) every ``replay_every``
-    steps and a motion tick (the poses and the monsters) at the steps between; the plan whenever it
-    changes; the cost map in a ``costmap_window`` around the agent at every tick; the whole cost map
+    """Feeds one episode's replay, one tick a step, at the step's log time: a frame (the sensors) every
+    ``replay_every`` steps and a motion tick (the poses and the monsters) at the steps between, each with
+    the step's feedback, action and events (damage, bump: what its feedback reports); the plan whenever
+    it changes; the cost map in a ``costmap_window`` around the agent at every tick; the whole cost map
     at the first frame, at a re-plan at most every ``costmap_every`` steps (agents that never plan:
-    every ``costmap_every``) and at the end; the affordance overlay with each frame; the events at
-    the frame after them.
+    every ``costmap_every``) and at the end; the affordance overlay with each frame; the end event
+    (:meth:`Episode.end_kind`) with the last frame.
 
     A frame is :meth:`begin` (the nav topics and the sensors) then :meth:`end`
     (the action); teleop shows the begun frame while the person decides.
@@ -180,25 +180,20 @@ class EpisodeRecorder:
         self.writer = writer
         self.config = config
         self.writer.begin_walk(run, goal)
-        self._pending: list[WalkEvent] = []
+        self._events: list[WalkEvent] = []  # the begun frame's
         self._last_costmap = -(10**9)
         self._last_plan: object = object()  # no plan seen yet: the first frame carries the whole map
         self._logged_plan: tuple[object, object] = (object(), None)  # (path, goal) last on /nav/path and /nav/goal
         self._step = 0
 
     def frame(self, step: int, obs, feedback, info, action: int, agent: MappingAgent) -> None:
+        """Log step ``step``: what the agent sensed, the ``feedback`` of its last action, and ``action``."""
         if step % self.config.replay_every == 0:
             self.begin(step, obs, feedback, info, agent)
             self.end(action)
         else:
             self._nav(step, obs, agent, overlay=False)
-            self.writer.write_motion(obs, info)
-
-    def events(self, step: int, feedback) -> None:
-        if feedback.damage > 0:
-            self._pending.append(WalkEvent(step, "damage", float(feedback.damage)))
-        if feedback.bump:
-            self._pending.append(WalkEvent(step, "bump"))
+            self.writer.write_motion(step, obs, feedback, info, action, step_events(step, feedback))
 
     def finish(self, step: int, obs, feedback, info, agent: MappingAgent, kind: str) -> None:
         """The last frame (cost map and plan included), with the walk's end event ``kind``."""
@@ -209,7 +204,7 @@ class EpisodeRecorder:
     def begin(self, step: int, obs, feedback, info, agent: MappingAgent) -> None:
         self._nav(step, obs, agent, overlay=True)
         self.writer.begin_frame(step, obs, feedback, info)
-        self._step = step
+        self._step, self._events = step, step_events(step, feedback)
 
     def _nav(self, step: int, obs, agent: MappingAgent, overlay: bool) -> None:
         gmap, grid = agent.map, agent.map.grid
@@ -235,7 +230,5 @@ class EpisodeRecorder:
 
     def end(self, action: int | None, end_kind: str | None = None) -> None:
         """End the begun frame with ``action`` (None: the walk's last frame, with the event ``end_kind``)."""
-        if end_kind is not None:
-            self._pending.append(WalkEvent(self._step, end_kind))
-        self.writer.end_frame(action, self._pending)
-        self._pending = []
+        ending = [] if end_kind is None else [WalkEvent(self._step, end_kind)]
+        self.writer.end_frame(action, self._events + ending)

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,7 @@ class EpisodeScore:
     built at the *true* pose; damage, bumps and distance travelled [m] are
     summed per step; a navigation episode ends when the true pose comes within
     ``success_radius`` of the goal, an exploration one when the damage reaches
-    ``exploration_max_damage``.
+    ``exploration_max_damage``. :meth:`end_kind` says how it ended, for its replay.
     """
 
     def __init__(self, config: EvalConfig, task: str, world, camera, info) -> None:
@@ -57,6 +58,8 @@ class EpisodeScore:
         self.damage_at_goal: float | None = None
         self.true_pose = info.true_pose
         self.curve: list[float] = []
+        # The true positions of the last progress_timeout steps (and the one before), for end_kind's "stuck".
+        self._recent = deque([info.true_pose[:2]], maxlen=config.agent.progress_timeout + 1)
 
     def observe(self, obs, info, sample: bool) -> None:
         """Add a frame's depth at the true pose; ``sample``: append the explored area to the coverage curve."""
@@ -74,11 +77,41 @@ class EpisodeScore:
             self.damage_by_source["lava"] += lava
             self.damage_by_source["monster"] += feedback.damage - lava
         self.true_pose = info.true_pose
+        self._recent.append(info.true_pose[:2])
         gx, gy = self.world.nav_goal
         if self.task == "navigation" and math.hypot(info.true_pose[0] - gx, info.true_pose[1] - gy) <= self.config.success_radius:
             self.reached_at, self.damage_at_goal = step, self.damage
             return True
         return self.task == "exploration" and self.damage >= self.config.exploration_max_damage
+
+    def believed_arrived(self, estimate: tuple[float, ...], goal_estimate: tuple[float, float]) -> bool:
+        """Whether a navigation agent's pose estimate is within ``goal_tolerance`` of its goal estimate (where it holds still)."""
+        return math.hypot(goal_estimate[0] - estimate[0], goal_estimate[1] - estimate[1]) <= self.config.agent.goal_tolerance
+
+    def end_kind(self, ran_out: bool, believed_arrived: bool = False) -> str:
+        """How the episode ended, from ground truth (a measurement, like the result; the agent never reads it):
+
+        - ``reached``: a navigation episode's true pose came within ``success_radius`` of the goal;
+        - ``died``: an exploration episode's damage reached ``exploration_max_damage`` (a navigation
+          episode runs on at any damage: its success is judged against damage budgets afterwards);
+        - ``stopped``: it ended before its budget (``ran_out`` False: a person or an actions file stopped it);
+        - ``stuck``: the budget ran out with the true position, over the agents' own no-progress window
+          (``AgentConfig.progress_timeout``, 100 steps = 10 s; explore_lite's progress timeout; the whole
+          episode if shorter), never farther than their no-progress margin (``progress_min``, 0.5 m)
+          from where it stood at the window's start; not when the agent held still where it believed
+          the goal was (``believed_arrived``: drift, which the report counts apart);
+        - ``timeout``: the budget ran out otherwise.
+        """
+        if self.reached_at is not None:
+            return "reached"
+        if self.task == "exploration" and self.damage >= self.config.exploration_max_damage:
+            return "died"
+        if not ran_out:
+            return "stopped"
+        xy = np.asarray(self._recent)  # (N, 2) [m]
+        if np.hypot(*(xy - xy[0]).T).max() <= self.config.agent.progress_min and not believed_arrived:
+            return "stuck"
+        return "timeout"
 
     def result(
         self,
@@ -119,8 +152,7 @@ class EpisodeScore:
             gx, gy = self.world.nav_goal
             result["final_distance"] = round(math.hypot(gx - x, gy - y), 3)
             if estimate is not None and goal_estimate is not None:
-                gap = math.hypot(goal_estimate[0] - estimate[0], goal_estimate[1] - estimate[1])
-                result["believed_arrived"] = gap <= self.config.agent.goal_tolerance
+                result["believed_arrived"] = self.believed_arrived(estimate, goal_estimate)
             result |= {
                 "reached": self.reached_at is not None,
                 "reached_at": self.reached_at,
