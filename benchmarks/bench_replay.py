@@ -7,7 +7,8 @@ For each map, agent (``nav``, ``nav+affordance``; ``frontier`` and
 one protocol episode with its replay on; ``bytes_per_step`` = the replay's size
 over the episode's steps, ``per_topic`` = each topic's share of the messages'
 bytes after zstd, topic by topic (an estimate: the file compresses topics
-interleaved). Target (issue 11): <= 2 kB a step on average. One JSON line each.
+interleaved). Target: <= 2.2 kB a step on average (issue 25: with every step's action,
+feedback and events; issue 11's 2 kB was for those on camera frames only). One JSON line each.
 """
 
 from __future__ import annotations
