@@ -29,6 +29,7 @@ LabelConfig = "l2m.pipeline.labels.backproject:LabelConfig"
 LoopConfig = "l2m.pipeline.loop:LoopConfig"
 PlayConfig = "l2m.pipeline.play:PlayConfig"
 RLTrainConfig = "l2m.pipeline.rl.config:RLTrainConfig"
+LeRobotExportConfig = "l2m.pipeline.export_lerobot:LeRobotExportConfig"
 Ros2ExportConfig = "l2m.pipeline.ros2.config:Ros2ExportConfig"
 Ros2ImportConfig = "l2m.pipeline.ros2.config:Ros2ImportConfig"
 TrainConfig = "l2m.pipeline.train_config:TrainConfig"
@@ -291,6 +292,22 @@ def export_ros2(
 
     r = run_export(config, logs, out)
     typer.echo(f"exported {r['frames']} frames into {len(r['bags'])} bags under {out} ({r['bags_skipped']} already there)")
+
+
+@app.command("export-lerobot")
+@with_config(LeRobotExportConfig)
+def export_lerobot(
+    logs: list[Path] = typer.Argument(..., help="MCAP walk logs (collect's); their walks become the episodes, in this order"),
+    out: Path = typer.Option(..., "--out", help="the dataset folder: meta/info.json, meta/*.jsonl, data/chunk-000/episode_*.parquet"),
+    *,
+    config: LeRobotExportConfig,
+) -> None:
+    """Export walk logs as one dataset in LeRobot's layout (v2.1: one Parquet file per walk, images as PNG features)."""
+    from l2m.pipeline.export_lerobot import export_lerobot as run_export
+
+    r = run_export(config, logs, out)
+    done = "already there" if r["skipped"] else f"written; {r['walks_without_action']} walks without an action left out"
+    typer.echo(f"{r['episodes']} episodes, {r['frames']} frames in {out} ({done})")
 
 
 @app.command()
