@@ -3,8 +3,8 @@
     for unit, result in run_units(collect_unit, units, ray="auto"): ...
 
 ``ray="local"`` starts a Ray instance on this machine (``workers`` CPUs, or
-every core when ``workers`` is 1), with its node address on loopback, and
-stops it at the end, also when SIGTERM or Ctrl-C stops the driver
+every core when ``workers`` is 1), every server of it listening on loopback
+only, and stops it at the end, also when SIGTERM or Ctrl-C stops the driver
 (:mod:`.signals`); ``"auto"`` joins the
 cluster that ``ray start`` set up on this node; ``HOST:PORT`` or
 ``ray://HOST:PORT`` joins that one. A process already connected to Ray
@@ -13,8 +13,9 @@ cluster that ``ray start`` set up on this node; ``HOST:PORT`` or
 Each unit is one task asking for one CPU, all submitted at once so that the
 scheduler (and an autoscaler) sees the whole demand. Ray runs a failing task
 again up to ``retries`` times (``max_retries``: a crashed worker or a lost node;
-``retry_exceptions``: an exception); one that fails every attempt comes back as
-a :class:`~.failures.UnitFailure`. Leaving the loop early, Ctrl-C included,
+``retry_exceptions``: an exception), except for an ``L2MError``, which the task
+returns as the unit's failure after one attempt; one that fails every attempt
+comes back as a :class:`~.failures.UnitFailure`. Leaving the loop early, Ctrl-C included,
 cancels every task not yet finished (``force``: a unit is native code in the
 sim or the labeller and cannot be interrupted politely).
 
@@ -35,6 +36,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
+from l2m.errors import L2MError
+
 from .failures import ExecutorError, UnitFailure, describe
 
 U = TypeVar("U")
@@ -42,10 +45,13 @@ R = TypeVar("R")
 
 INSTALL = "pip install '.[ray]'"
 LOOPBACK = "127.0.0.1"  # the node address of a --ray local instance
-# What binding to loopback does and does not do in the pinned Ray (2.61), measured by tests/test_ray.py:
-# the node registers, advertises and connects on 127.0.0.1, but gcs_server, the raylet and each core
-# worker still listen on every interface; Ray's token authentication (RAY_AUTH_MODE=token, the default
-# since 2.59 for a local instance) is then what refuses a peer on the network.
+# Ray (2.61) binds each server of a node to localhost only when the node's address is a loopback one
+# (else to "::" or the machine's address), and ray.init turns a loopback _node_ip_address into the
+# machine's address unless Ray runs "clusterless", as it does by default on macOS and Windows
+# (services.resolve_ip_for_localhost, ray_constants.ENABLE_RAY_CLUSTER). A local instance is started
+# clusterless: gcs_server, the raylet, the agents and every worker then listen on loopback only
+# (tests/test_ray.py lists their sockets).
+CLUSTERLESS_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # Ray reads it once, when ray_constants is imported
 
 
 def import_ray():
@@ -55,6 +61,30 @@ def import_ray():
     except ImportError:
         raise ExecutorError(f"--ray needs Ray, which is not installed here: {INSTALL}") from None
     return ray
+
+
+@contextlib.contextmanager
+def _clusterless(ray: Any) -> Iterator[None]:
+    """Ray as on macOS and Windows while a local instance starts: its node address stays loopback.
+
+    The driver reads the setting from ``ray_constants`` (imported, maybe before this
+    call), the processes it starts (GCS, raylet, agents, and through the raylet every
+    worker) from the environment they inherit; both are put back afterwards, so a
+    later ``ray.init`` in this process may join a cluster again.
+    """
+    from ray._private import ray_constants  # the setting's one home in Ray; AttributeError if it moves
+
+    saved_env, saved_constant = os.environ.get(CLUSTERLESS_ENV), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[CLUSTERLESS_ENV] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved_constant
+        if saved_env is None:
+            del os.environ[CLUSTERLESS_ENV]
+        else:
+            os.environ[CLUSTERLESS_ENV] = saved_env
 
 
 @contextlib.contextmanager
@@ -70,9 +100,9 @@ def ray_connection(address: str, num_cpus: int | None = None, **init: Any) -> It
         return
     on_term = signal.getsignal(signal.SIGTERM)
     if address == "local":
-        # The node's address is loopback: Ray advertises and dials 127.0.0.1 (see the note at LOOPBACK).
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, logging_level=logging.WARNING,
-                 _node_ip_address=LOOPBACK, **init)
+        with _clusterless(ray):  # every server of the instance on loopback (see the note at LOOPBACK)
+            ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, logging_level=logging.WARNING,
+                     _node_ip_address=LOOPBACK, **init)
     else:
         try:
             ray.init(address=address, logging_level=logging.WARNING)
@@ -91,12 +121,20 @@ def ray_connection(address: str, num_cpus: int | None = None, **init: Any) -> It
 WAIT_S = 0.2  # [s] between checks for Ctrl-C while tasks run
 
 
-def _task(fn: Callable[[U], R], cwd: str, unit: U) -> R:
-    """One unit in a Ray worker, in the driver's working directory if this node has it."""
+def _task(fn: Callable[[U], R], cwd: str, unit: U) -> R | UnitFailure:
+    """One unit in a Ray worker, in the driver's working directory if this node has it.
+
+    An :class:`L2MError` (bad input, an output that cannot be written) comes back as
+    the unit's failure, not raised: Ray would run the task again, as it does after a
+    crash, and a second attempt cannot help (the executor's rule for local processes too).
+    """
     if os.getcwd() != cwd:
         with contextlib.suppress(OSError):  # absent on this node: absolute paths still work
             os.chdir(cwd)
-    return fn(unit)
+    try:
+        return fn(unit)
+    except L2MError as exc:
+        return UnitFailure(describe(exc), attempts=1)
 
 
 def run_on_ray(

@@ -27,6 +27,7 @@ from l2m.pipeline.evaluate import EvalConfig, evaluate  # noqa: E402
 from l2m.pipeline.executor import UnitFailure, run_units  # noqa: E402
 from l2m.pipeline.ray_executor import ray_connection  # noqa: E402
 from l2m.cli import main  # noqa: E402
+from l2m.errors import ConfigError  # noqa: E402
 
 
 def run_cli(argv: list[str], capsys) -> tuple[int, list[str]]:
@@ -124,7 +125,7 @@ def test_evaluate_on_ray_gives_the_bytes_of_one_process(ray_instance, tmp_path):
 
 
 def _flaky(unit: tuple[str, str]) -> str:
-    """Appends a line per attempt to ``DIR/NAME.attempts``; "flaky" fails its first attempt, "bad" every one."""
+    """Appends a line per attempt to ``DIR/NAME.attempts``; "flaky" fails its first attempt, "bad" and "refused" every one."""
     name, folder = unit
     attempts = Path(folder) / f"{name}.attempts"
     with attempts.open("a") as f:
@@ -132,6 +133,8 @@ def _flaky(unit: tuple[str, str]) -> str:
     n = len(attempts.read_text().splitlines())
     if name == "bad" or (name == "flaky" and n == 1):
         raise RuntimeError(f"{name} fails on attempt {n}")
+    if name == "refused":  # bad input: running it again cannot help
+        raise ConfigError(f"{name} on attempt {n}")
     return f"{name} done"
 
 
@@ -143,6 +146,13 @@ def test_a_failing_task_is_retried_then_reported_while_the_others_finish(ray_ins
     assert results["bad"] == UnitFailure("RuntimeError: bad fails on attempt 3", attempts=3)
     attempts = {name: len((tmp_path / f"{name}.attempts").read_text().splitlines()) for name in ("a", "flaky", "bad", "b")}
     assert attempts == {"a": 1, "flaky": 2, "bad": 3, "b": 1}
+
+
+def test_a_task_failing_with_an_l2m_error_is_not_retried(ray_instance, tmp_path):
+    units = [(name, str(tmp_path)) for name in ("refused", "a")]
+    results = {unit[0]: result for unit, result in run_units(_flaky, units, ray="local", retries=2)}
+    assert results == {"a": "a done", "refused": UnitFailure("ConfigError: refused on attempt 1", attempts=1)}
+    assert (tmp_path / "refused.attempts").read_text() == "x\n"
 
 
 def test_a_collect_unit_that_keeps_failing_is_named_and_a_rerun_does_only_it(ray_instance, tmp_path, capsys):
@@ -223,7 +233,10 @@ def test_a_stop_signal_cancels_the_tasks_and_shuts_the_local_instance_down(tmp_p
 
 
 def _listening(pids: set[int]) -> set[tuple[str, int]]:
-    """(address, port) of every TCP socket in LISTEN state that one of ``pids`` holds (from /proc)."""
+    """(address, port) of every TCP socket in LISTEN state that one of ``pids`` holds (from /proc).
+
+    An IPv4 address that an IPv6 socket listens on (``::ffff:127.0.0.1``, as gRPC binds) is given as IPv4.
+    """
     inodes = {}
     for name in ("tcp", "tcp6"):
         for line in Path(f"/proc/net/{name}").read_text().splitlines()[1:]:
@@ -233,7 +246,7 @@ def _listening(pids: set[int]) -> set[tuple[str, int]]:
                 raw = bytes.fromhex(address)
                 # /proc prints each 32-bit word in host (little-endian) order
                 ip = ipaddress.ip_address(b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4)))
-                inodes[fields[9]] = (str(ip), int(port, 16))
+                inodes[fields[9]] = (str(getattr(ip, "ipv4_mapped", None) or ip), int(port, 16))
     found = set()
     for pid in pids:
         for fd in Path(f"/proc/{pid}/fd").glob("*"):
@@ -244,15 +257,28 @@ def _listening(pids: set[int]) -> set[tuple[str, int]]:
     return found
 
 
-@pytest.mark.xfail(strict=True, reason="Ray 2.61 binds gcs_server, the raylet and every core worker to all interfaces "
-                   "whatever _node_ip_address says; its token authentication (on by default) is the guard")
+def _assert_loopback_only(pids: set[int]) -> None:
+    sockets = _listening(pids)
+    assert len(sockets) >= 3, f"GCS, raylet and a core worker listen: {sorted(sockets)}"
+    exposed = sorted((ip, port) for ip, port in sockets if not ipaddress.ip_address(ip).is_loopback)
+    assert not exposed, f"listening beyond loopback: {exposed}"
+
+
 def test_a_local_instance_listens_on_loopback_only(tmp_path):
-    proc = _sleepy_driver(tmp_path)
+    proc = _sleepy_driver(tmp_path)  # its workers run a task each
     try:
-        sockets = _listening({proc.pid} | _descendants(proc.pid))
+        _assert_loopback_only({proc.pid} | _descendants(proc.pid))
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=50)
-    assert sockets, "the local instance listens somewhere"
-    exposed = sorted((ip, port) for ip, port in sockets if not ipaddress.ip_address(ip).is_loopback)
-    assert not exposed, f"listening beyond loopback: {exposed}"
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+def test_a_local_instance_started_after_ray_was_imported_listens_on_loopback_only(ray_instance):
+    # This module imported ray before the executor started the instance: Ray had read its settings already.
+    assert ray.get(ray.remote(_pid).remote()) != os.getpid()  # a worker runs
+    _assert_loopback_only({os.getpid()} | _descendants(os.getpid()))
+    assert os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") is None, "the setting is put back after start-up"
