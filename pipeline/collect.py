@@ -44,7 +44,7 @@ from .executor import UnitFailure, ray_address_problem
 from .nav.active_walk import ActiveEntropyWalk, ActiveWalkConfig
 from .nav.walk_policy import POLICIES, WalkConfig, make_policy
 from .progress import stage_progress
-from .stage import execution, failure_line, is_done, locks_output, recipe_of, run_stage, unit_output
+from .stage import execution, failure_line, is_done, recipe_of, run_stage, unit_output
 
 REPORT_NAME = "collect.json"
 START_TRIES = 20  # random starts tried per walk before logging it as stuck where it stands
@@ -279,7 +279,6 @@ def finished_counts(unit: CollectUnit) -> dict[str, int] | None:
     return {k: int(v) for k, v in found[1].items()}
 
 
-@locks_output("out_dir")
 def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) -> dict:
     """Run the collect stage into ``out_dir``; returns the report also written to ``out_dir/collect.json``.
 
@@ -289,15 +288,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
     collects only them.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     units = plan_units(config, out_dir)
-    overlapping = _overlapping_logs(units, out_dir)
-    if overlapping:
-        # label reads every log of a directory: these walks would be in the dataset twice
-        raise CollectError(
-            f"{out_dir / overlapping[0]}: holds walks of this run grouped into other files "
-            f"({len(overlapping)} such logs; another --walks-per-file?); use a new output directory or delete them"
-        )
     totals: dict[str, int] = {}
     frames_now = 0
 
@@ -321,30 +312,39 @@ def collect(config: CollectConfig, out_dir: str | Path, *, quiet: bool = False) 
             rate = frames_now / max(time.perf_counter() - start, 1e-9)
             progress.update(task, advance=counts["walks"], rate=f"{rate:,.0f} frames/s")
 
-        def resume(skipped: list[tuple[CollectUnit, dict[str, int]]]) -> None:
+        def resume(skipped: list[tuple[CollectUnit, dict[str, int]]]) -> None:  # the folder is locked, nothing run yet
+            overlapping = _overlapping_logs(units, out_dir)
+            if overlapping:
+                # label reads every log of a directory: these walks would be in the dataset twice
+                raise CollectError(
+                    f"{out_dir / overlapping[0]}: holds walks of this run grouped into other files "
+                    f"({len(overlapping)} such logs; another --walks-per-file?); use a new output directory or delete them"
+                )
             for _, counts in skipped:
                 count(counts)
             progress.update(task, completed=totals.get("walks", 0))
 
-        done = run_stage(collect_unit, units, stored=finished_counts, workers=config.workers, ray=config.ray, on_start=resume, on_result=show)
-    seconds = time.perf_counter() - start
-    report = {
-        "stage": "collect",
-        "out_dir": str(out_dir),
-        "config": recipe_of(config),
-        "walks": totals.get("walks", 0),
-        "frames": totals.get("frames", 0),
-        "damage_events": totals.get("damage", 0),
-        "bumps": totals.get("bump", 0),
-        "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
-        "files": sorted(Path(u.path).name for u in units),
-        "files_written": len(done.ran),
-        "failed": sorted(({"file": Path(u.path).name, "error": f.error, "attempts": f.attempts} for u, f in done.failed), key=lambda f: f["file"]),
-        "files_skipped": len(done.skipped),
-        "seconds": round(seconds, 3),
-        "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
-    }
-    write_json_atomic(out_dir / REPORT_NAME, report)
+        with run_stage(collect_unit, units, out_dir=out_dir, stored=finished_counts, workers=config.workers, ray=config.ray,
+                       on_start=resume, on_result=show) as done:
+            seconds = time.perf_counter() - start
+            report = {
+                "stage": "collect",
+                "out_dir": str(out_dir),
+                "config": recipe_of(config),
+                "walks": totals.get("walks", 0),
+                "frames": totals.get("frames", 0),
+                "damage_events": totals.get("damage", 0),
+                "bumps": totals.get("bump", 0),
+                "walk_ends": {k: totals.get(k, 0) for k in ("reached", "timeout", "stuck")},
+                "files": sorted(Path(u.path).name for u in units),
+                "files_written": len(done.ran),
+                "failed": sorted(({"file": Path(u.path).name, "error": f.error, "attempts": f.attempts} for u, f in done.failed),
+                                 key=lambda f: f["file"]),
+                "files_skipped": len(done.skipped),
+                "seconds": round(seconds, 3),
+                "frames_per_s": round(frames_now / seconds, 1) if frames_now and seconds > 0 else 0.0,
+            }
+            write_json_atomic(out_dir / REPORT_NAME, report)
     if done.failed:
         raise CollectError(failure_line([(str(out_dir / f["file"]), f["error"]) for f in report["failed"]], len(units), "files"))
     return report

@@ -113,7 +113,7 @@ def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool 
             "active-100": str(checkpoint(where / "active", ROUNDS)),
         }
         evaluations.append(run_evaluation(eval_config, models, where / "eval", quiet=quiet))
-        reports.append(write_report(evaluations[-1], where / "eval"))
+        reports.append(evaluations[-1].report)
     if config.replicates == 1:
         return reports[0] | {"loops": loops}
     summary = [replicate_summary(r, config.seed + r, report, loops[r]) for r, report in enumerate(reports)]

@@ -61,7 +61,7 @@ from .evaluation.scoring import segmentation_result
 from .evaluation.units import RESULT_VERSION, Unit, batches, plan_units, stored_batch, stored_recipe, stored_units
 from .nav.agents import RL_AGENT_NAMES
 from .progress import stage_progress
-from .stage import check_unchanged, failure_line, locks_output, run_stage
+from .stage import check_unchanged, failure_line, run_stage
 
 
 def run_batch(batch: tuple[Unit, ...], live=None) -> list[dict[str, Any]]:
@@ -126,15 +126,15 @@ class Evaluation:
     model_sha256: Any
     rl_paths: dict[str, str]
     samples: dict[str, dict]  # what each agent's learned part consumed (:func:`learned_samples`)
+    report: dict[str, Any] | None = None  # what run_evaluation wrote to report.json (None: not written)
 
 
-@locks_output("out_dir")
 def evaluate(config: EvalConfig, model_path: str | Path | dict[str, str | Path] | None, out_dir: str | Path, **options: Any) -> dict[str, Any]:
     """Run (or resume) the evaluation; write report.json, report.md and the plots; return the report.
 
-    :func:`run_evaluation` (its keyword ``options``: quiet, live, human, rl_models), then :func:`write_report`.
+    :func:`run_evaluation` (its keyword ``options``: quiet, live, human, rl_models), which writes the report.
     """
-    return write_report(run_evaluation(config, model_path, out_dir, **options), out_dir)
+    return run_evaluation(config, model_path, out_dir, **options).report
 
 
 def write_report(evaluation: Evaluation, out_dir: str | Path, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -157,7 +157,6 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, extra: dict[str, A
     return report
 
 
-@locks_output("out_dir")
 def run_evaluation(
     config: EvalConfig,
     model_path: str | Path | dict[str, str | Path] | None,
@@ -169,7 +168,7 @@ def run_evaluation(
     human: str | Path | None = None,
     rl_models: tuple[str | Path, ...] = (),
 ) -> Evaluation:
-    """Run (or resume) every unit of the evaluation; returns their results (no report: :func:`write_report`).
+    """Run (or resume) every unit of the evaluation, write its report (:func:`write_report`); returns the evaluation.
 
     ``model_path``: one checkpoint, or ``{name: checkpoint}`` (ordered; the first gives the headline ratios).
     live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
@@ -247,15 +246,18 @@ def run_evaluation(
                 progress.update(task, advance=len(batch), rate=f"{batch[-1].task} {batch[-1].agent} {batch[-1].name}")
 
             items = batches(units, 1 if live is not None else config.batch)
-            done = run_stage(fn, items, stored=stored_batch, workers=config.workers, ray=config.ray, on_result=advance)
+            # The folder stays locked (run_stage) until the report is written.
+            done = stack.enter_context(run_stage(fn, items, out_dir=out, stored=stored_batch, workers=config.workers, ray=config.ray,
+                                                 on_result=advance))
             progress.update(task, completed=len(units))
+            if done.failed:
+                named = [(str(unit.result_path().relative_to(out)), failure.error) for batch, failure in done.failed for unit in batch]
+                raise EvaluateError(failure_line(named, len(units), "units"))
+            results = [r for batch_results in done.results for r in batch_results]
+            evaluation = Evaluation(config, results + extra, model, model_sha256, rl_paths, learned_samples(config, checkpoints, rl_paths))
+            return replace(evaluation, report=write_report(evaluation, out))
     finally:
         if threads is not None:  # units in this process set torch to one thread: give the caller theirs back
             import torch
 
             torch.set_num_threads(threads)
-    if done.failed:
-        named = [(str(unit.result_path().relative_to(out)), failure.error) for batch, failure in done.failed for unit in batch]
-        raise EvaluateError(failure_line(named, len(units), "units"))
-    results = [r for batch_results in done.results for r in batch_results]
-    return Evaluation(config, results + extra, model, model_sha256, rl_paths, learned_samples(config, checkpoints, rl_paths))

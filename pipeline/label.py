@@ -58,7 +58,7 @@ from l2m.sim.camera import PinholeCamera
 from .executor import UnitFailure
 from .labels.backproject import LabelConfig, label_walk
 from .progress import stage_progress
-from .stage import is_done, locks_output, run_stage, unit_output
+from .stage import is_done, run_stage, unit_output
 
 
 class LabelError(L2MError):
@@ -209,7 +209,6 @@ def _write_shard(log: Path, shard: Path, config: LabelConfig, extra: dict, *, ov
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
-@locks_output("out_dir")
 def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, *, quiet: bool = False) -> dict:
     """Label every ``*.mcap`` log in ``logs_dir`` into the dataset directory ``out_dir``; returns the report.
 
@@ -253,29 +252,30 @@ def label(config: LabelConfig, logs_dir: str | Path, out_dir: str | Path, *, qui
             rate = frames_done / max(time.perf_counter() - start, 1e-9)
             progress.update(task, advance=1, rate=f"{rate:,.0f} frames/s")
 
-        done = run_stage(label_unit, units, stored=finished_label, workers=config.workers, ray=config.ray, on_start=begin, on_result=show)
-    results = done.results + [_result(u, error=f"{u.log}: {f.error} ({f.attempts} attempts)") for u, f in done.failed]
-    seconds = time.perf_counter() - start
+        with run_stage(label_unit, units, out_dir=out, stored=finished_label, workers=config.workers, ray=config.ray,
+                       on_start=begin, on_result=show) as done:
+            results = done.results + [_result(u, error=f"{u.log}: {f.error} ({f.attempts} attempts)") for u, f in done.failed]
+            seconds = time.perf_counter() - start
 
-    results.sort(key=lambda r: r["log"])
-    good = _one_camera([r for r in results if r["ok"]], data)
-    for r in results:
-        if r["error"]:  # a shard left by an earlier run of a log that now fails is no longer its label
-            (data / r["shard"]).unlink(missing_ok=True)
-    failed = [{"log": r["log"], "error": r["error"]} for r in results if r["error"]]
-    if not good:
-        for d in (data, out):  # the directories this run made, left empty by the failed logs
-            if d not in existed and d.is_dir() and not any(d.iterdir()):
-                d.rmdir()
-        raise LabelError(failure_line(failed, len(results)))
-    report = _report(config, logs_dir, out, good, failed, removed, frames_done, seconds)
-    write_json_atomic(out / REPORT_NAME, portable(report, logs_dir))
-    if not failed:  # a dataset is complete or it is not one: the shards stay for a re-run, the manifest waits for it
-        width, height, K = good[0]["counts"]["width"], good[0]["counts"]["height"], good[0]["counts"]["K"]
-        entries = [r["entry"] for r in good]
-        write_card(out, entries, report, width=width, height=height)
-        write_manifest(out, entries, width=width, height=height, K=K, label_config=config.to_dict())
-    return report
+            results.sort(key=lambda r: r["log"])
+            good = _one_camera([r for r in results if r["ok"]], data)
+            for r in results:
+                if r["error"]:  # a shard left by an earlier run of a log that now fails is no longer its label
+                    (data / r["shard"]).unlink(missing_ok=True)
+            failed = [{"log": r["log"], "error": r["error"]} for r in results if r["error"]]
+            if not good:
+                for d in (data, out):  # the directories this run made, left empty by the failed logs
+                    if d not in existed and d.is_dir() and not any(d.iterdir()):
+                        d.rmdir()
+                raise LabelError(failure_line(failed, len(results)))
+            report = _report(config, logs_dir, out, good, failed, removed, frames_done, seconds)
+            write_json_atomic(out / REPORT_NAME, portable(report, logs_dir))
+            if not failed:  # a dataset is complete or it is not one: the shards stay for a re-run, the manifest waits for it
+                width, height, K = good[0]["counts"]["width"], good[0]["counts"]["height"], good[0]["counts"]["K"]
+                entries = [r["entry"] for r in good]
+                write_card(out, entries, report, width=width, height=height)
+                write_manifest(out, entries, width=width, height=height, K=K, label_config=config.to_dict())
+            return report
 
 
 def failure_line(failed: list[dict], logs: int) -> str:

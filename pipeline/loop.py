@@ -152,9 +152,9 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
         task = progress.add_task(f"round {k}: collect frames", total=budget, rate="")
         while short():
             block, i = units[i : i + config.workers], i + config.workers
-            done = run_stage(collect_unit, block, stored=finished_counts, workers=config.workers)
-            if done.failed:
-                raise LoopError(failure_line([(u.path, f.error) for u, f in done.failed], len(block), "logs"))
+            with run_stage(collect_unit, block, out_dir=logs, stored=finished_counts, workers=config.workers) as done:
+                if done.failed:
+                    raise LoopError(failure_line([(u.path, f.error) for u, f in done.failed], len(block), "logs"))
             counts = {u.path: c for u, c in done.skipped + done.ran}
             for unit in block:
                 if short():

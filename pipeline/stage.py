@@ -18,13 +18,16 @@ that only choose which units exist (which maps, which tasks) are marked with
 :func:`selection`: they belong to a stage's recipe but not to one unit's, so a
 run on fewer maps reuses the units it shares with an earlier one.
 
-:func:`run_stage` is the one driver of every stage's units: skip by recipe, run
-the others on the executor, collect the failures; :func:`failure_line` is the
-stage's one error line for those that failed.
+:func:`run_stage` is the one driver of every stage's units: lock the output
+folder, skip by recipe, run the others on the executor, collect the failures;
+:func:`failure_line` is the stage's one error line for those that failed.
 
-One run writes into an output folder at a time (:func:`output_lock`), and the
-recipe is checked again just before each unit's result is renamed into place
-(:func:`check_unchanged`, :func:`unit_output`), for a writer the lock cannot see.
+One run writes into an output folder at a time: :func:`run_stage` holds
+:func:`output_lock` on it while the units run and while the stage writes its
+report; a command made of stages (loop, compare-sampling) or one without units
+(train, train-rl) holds it itself (:func:`locks_output`). The recipe is checked
+again just before each unit's result is renamed into place (:func:`check_unchanged`,
+:func:`unit_output`), for a writer the lock cannot see.
 """
 
 from __future__ import annotations
@@ -298,45 +301,58 @@ class StageRun(Generic[U, R]):
         return [r for _, r in self.skipped] + [r for _, r in self.ran]
 
 
+@contextlib.contextmanager
 def run_stage(
     fn: Callable[[U], R],
     units: Iterable[U],
     *,
+    out_dir: str | Path,
     stored: Callable[[U], R | None],
     workers: int = 1,
     ray: str | None = None,
     on_start: Callable[[list[tuple[U, R]]], None] | None = None,
     on_result: Callable[[U, R | UnitFailure], None] | None = None,
-) -> StageRun[U, R]:
-    """The stage driver: skip each unit whose stored output has this run's recipe, run the others, collect failures.
+) -> Iterator[StageRun[U, R]]:
+    """The stage driver: lock ``out_dir``, skip each unit whose stored output has this run's recipe, run the others.
 
+        with run_stage(collect_unit, units, out_dir=out, stored=finished_counts) as done:
+            ...  # write the stage's report from done: the folder is still this run's
+
+    The folder is locked (:func:`output_lock`, made if missing) before any recipe
+    is read and stays locked until the block ends, so what the stage writes from
+    the results (a report, a manifest) is this run's too; a second run fails here
+    at once (:class:`OutputLocked`), and an unwritable folder too (:class:`OutputUnwritable`).
     ``stored(unit)`` is the unit's output on disk when its recipe matches, None
     when the unit must run; it raises :class:`RecipeMismatch` (see :func:`is_done`)
     for an output of another recipe. Every unit is checked before any runs, so a
     refusal leaves nothing half done. The others go to
-    :func:`~l2m.pipeline.executor.run_units` (``workers``, ``ray``).
-    ``on_start(skipped)`` sees the skipped units and their outputs before any
-    unit runs (a progress bar starts there); ``on_result(unit, result)`` sees each
-    run unit's result, or its :class:`~l2m.pipeline.executor.UnitFailure`, as it finishes.
+    :func:`~l2m.pipeline.executor.run_units` (``workers``, ``ray``); each unit checks
+    its recipe again when its result is written (:func:`unit_output`), in the
+    process that writes it. ``on_start(skipped)`` sees the skipped units and their
+    outputs before any unit runs (a progress bar starts there, stale files of a
+    killed run go); ``on_result(unit, result)`` sees each run unit's result, or its
+    :class:`~l2m.pipeline.executor.UnitFailure`, as it finishes. The block gets a
+    :class:`StageRun`.
     """
-    skipped, todo = [], []
-    for unit in units:
-        output = stored(unit)
-        if output is None:
-            todo.append(unit)
-        else:
-            skipped.append((unit, output))
-    if on_start is not None:
-        on_start(skipped)
-    ran, failed = [], []
-    for unit, result in run_units(fn, todo, workers, ray=ray or None):
-        if isinstance(result, UnitFailure):
-            failed.append((unit, result))
-        else:
-            ran.append((unit, result))
-        if on_result is not None:
-            on_result(unit, result)
-    return StageRun(skipped, ran, failed)
+    with output_lock(out_dir):
+        skipped, todo = [], []
+        for unit in units:
+            output = stored(unit)
+            if output is None:
+                todo.append(unit)
+            else:
+                skipped.append((unit, output))
+        if on_start is not None:
+            on_start(skipped)
+        ran, failed = [], []
+        for unit, result in run_units(fn, todo, workers, ray=ray or None):
+            if isinstance(result, UnitFailure):
+                failed.append((unit, result))
+            else:
+                ran.append((unit, result))
+            if on_result is not None:
+                on_result(unit, result)
+        yield StageRun(skipped, ran, failed)
 
 
 def failure_line(failed: list[tuple[str, str]], total: int, what: str) -> str:

@@ -19,6 +19,7 @@ from l2m.pipeline.stage import (
     check_unchanged,
     locks_output,
     output_lock,
+    run_stage,
     unit_output,
 )
 
@@ -86,6 +87,27 @@ def test_locks_output_binds_the_named_argument(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_run_stage_holds_the_folder_from_the_first_recipe_check_to_the_end_of_its_block(tmp_path):
+    out = tmp_path / "out"
+    holders_seen = []
+
+    def stored(unit: int) -> None:  # the recipe check: the folder is already this run's
+        holders_seen.append((out / LOCK_NAME).read_text())
+
+    def unit_fn(unit: int) -> int:
+        (out / f"{unit}.txt").write_text(str(unit))
+        return unit
+
+    with run_stage(unit_fn, [1, 2], out_dir=out, stored=stored) as done:
+        assert done.results == [1, 2] and holders_seen == [f"{os.getpid()}\n"] * 2
+        # what the stage writes from the results (its report) is written while no other run can start
+        other = subprocess.run([sys.executable, "-c", HOLD, str(out)], capture_output=True, text=True, timeout=60)
+        assert other.returncode != 0 and f"OutputLocked: {out}: another run (pid {os.getpid()})" in other.stderr
+    holder = _holder(out)  # the block is over: the folder is free
+    holder.kill()
+    holder.wait()
 
 
 def _read(path: Path):
