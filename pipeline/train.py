@@ -394,6 +394,8 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
         start_epoch = int(ckpt["data_order"]["next_epoch"])
         if ranks.writes:
             write_log(log_path, history)
+            if start_epoch >= config.epochs:  # a kill after the last epoch's last.pt, before its plot, left the one before
+                write_curve_plot(history, config.arch, out / CURVE)
 
     core = {
         "format": CHECKPOINT_FORMAT,

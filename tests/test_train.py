@@ -20,6 +20,7 @@ from l2m.errors import ConfigError
 from l2m.pipeline.stage import RecipeMismatch, first_difference, recipe_of
 from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, train
 from l2m.pipeline.train_config import BEST_RULES
+from l2m.pipeline.train_log import CURVE
 from l2m.sim.camera import PinholeCamera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -140,8 +141,11 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     assert float(best.input_std[0, 3]) != 1.0
     with pytest.raises(TrainError, match="--resume"):
         train(TrainConfig(**TINY), dataset, tmp_path / "run", quiet=True)
+    curve = (tmp_path / "run" / CURVE).read_bytes()
+    (tmp_path / "run" / CURVE).write_bytes(b"the plot of epoch 1")  # killed after the last last.pt, before its plot
     again = train(TrainConfig(**TINY, resume=True), dataset, tmp_path / "run", quiet=True)  # nothing left to do
     assert again["epochs"] == 2 and again["last"] == report["last"]
+    assert (tmp_path / "run" / CURVE).read_bytes() == curve
     assert state_dicts_equal(read_checkpoint(tmp_path / "run" / "last.pt")["model"], last["model"])
 
 
