@@ -2,11 +2,13 @@
 
     report = train_rl(RLTrainConfig(env=RLEnvConfig(task="exploration"), steps=200_000), "runs/rl")
 
-``n_envs`` environments step in their own processes (SubprocVecEnv; 1 runs in
-this process); the policy and its updates run here on one torch thread (two
-threads on two shared cores oversubscribe). The run directory holds:
+``n_envs`` environments step in ``n_workers`` processes, several to a process
+(:class:`~l2m.pipeline.rl.vec_env.WorkerVecEnv`; 0 workers steps them in this
+process); the policy takes one batch of ``n_envs`` observations per vector step
+and it and its updates run here on one torch thread (two threads on two shared
+cores oversubscribe). The run directory holds:
 
-- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow);
+- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow, ``n_workers`` change);
 - ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically;
 - ``tb/PPO_1/``: SB3's TensorBoard logs (``rollout/ep_rew_mean`` is the training curve);
 - ``ppo.zip``: the final policy, the file ``evaluate --rl-model`` takes;
@@ -40,15 +42,16 @@ CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE, TENSORBOARD = "rl_config.json", "trai
 CURVE_TAG = "rollout/ep_rew_mean"  # SB3's mean return of the last RETURN_WINDOW episodes, logged every rollout
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
+FREE_ON_RESUME = {"steps": None, "n_workers": None}  # recipe fields a resume may change
 
 
 def _make_env(config: RLEnvConfig):
-    """One environment, in its own process: numpy only, so one torch thread is plenty."""
-    import torch
+    """One environment (in a worker process: numpy and OpenCV only, one thread each)."""
+    import cv2
 
     from .rl.envs import L2MEnv
 
-    torch.set_num_threads(1)
+    cv2.setNumThreads(1)  # the workers already fill the cores
     return L2MEnv(config)
 
 
@@ -67,7 +70,7 @@ def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
     if not path.exists():
         raise RLError(f"{path}: no run to resume (start without --resume)")
     recorded = json.loads(path.read_text())
-    message = mismatch_message(path, recorded | {"steps": None}, recipe_of(config) | {"steps": None})
+    message = mismatch_message(path, recorded | FREE_ON_RESUME, recipe_of(config) | FREE_ON_RESUME)
     if message is not None:
         raise RecipeMismatch(message.replace("use --overwrite or another --out", "resume with the recorded options or use another --out"))
 
@@ -79,16 +82,18 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from .progress import stage_progress
     from .rl.features import L2MFeatures
+    from .rl.vec_env import WorkerVecEnv
 
     out = Path(out)
     _check_recipe(config, out, resume)
     torch.set_num_threads(1)
     env_fns = [partial(_make_env, config.env_config) for _ in range(config.n_envs)]
-    venv = VecMonitor(SubprocVecEnv(env_fns) if config.n_envs > 1 else DummyVecEnv(env_fns))
+    workers = min(config.n_workers, config.n_envs)
+    venv = VecMonitor(WorkerVecEnv(env_fns, workers) if workers else DummyVecEnv(env_fns))
 
     class AtomicCheckpoint(CheckpointCallback):
         """SB3's checkpoint schedule and names, written under a temporary name and renamed (crash-safe)."""

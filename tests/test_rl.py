@@ -166,7 +166,7 @@ def test_egocentric_crop_is_heading_up():
 
 
 def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
-    config = RLTrainConfig(maps="1", **TINY, steps=64, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, checkpoint_every=32)
+    config = RLTrainConfig(maps="1", **TINY, steps=64, n_envs=1, n_workers=0, n_steps=32, batch_size=32, n_epochs=1, checkpoint_every=32)
     out = tmp_path / "rl"
     first = train_rl(config, out, quiet=True)
     assert first["samples"] == 64 and (out / "ppo.zip").is_file()
@@ -233,6 +233,61 @@ def test_training_curve_continues_across_a_resumed_runs_logs(tmp_path):
     assert training_curve(tmp_path / "no-such-dir") == {"samples": [], "mean_episode_return": []}
     write_curve_plot(curve, "exploration", tmp_path / "curve.png")
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _vec_run(venv, steps: int) -> list:
+    """Every transition of ``steps`` vector steps of fixed actions from reset (seed 5): obs, rewards, dones, infos."""
+    venv.seed(5)
+    record = [venv.reset()]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        record.append(venv.step(rng.integers(2, size=venv.num_envs)))
+    venv.close()
+    return record
+
+
+def _equal(a, b) -> bool:
+    """Nested observations, tuples, lists and info dicts equal down to the array bytes."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
+
+
+def test_worker_vec_env_steps_like_sb3s_dummy_vec_env():
+    """3 environments in 2 worker processes (2 + 1) give SB3's in-process transitions: seeds by environment,
+    auto-reset with terminal_observation and TimeLimit.truncated (CartPole ends episodes within the run)."""
+    from functools import partial
+
+    from l2m.pipeline.rl.vec_env import WorkerVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    fns = [partial(gym.make, "CartPole-v1")] * 3
+    workers = WorkerVecEnv(fns, n_workers=2)
+    assert [list(part) for part in workers.slices] == [[0, 1], [2]]
+    assert workers.get_attr("spec", indices=[2, 0])[0].id == "CartPole-v1"
+    with pytest.raises(AttributeError):  # an error in a worker is raised here, and the worker goes on
+        workers.env_method("no_such_method", indices=[1])
+    ours, theirs = _vec_run(workers, 60), _vec_run(DummyVecEnv(fns), 60)
+    assert sum(int(done.sum()) for _, _, done, _ in ours[1:]) >= 3  # episodes ended and were reset
+    assert _equal(ours, theirs)
+
+
+def test_ppo_run_does_not_depend_on_the_worker_count(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    config = RLTrainConfig(maps="1,2", **TINY, steps=96, n_envs=3, n_steps=16, batch_size=24, n_epochs=1, checkpoint_every=1000)
+    weights = {}
+    for workers in (0, 2):
+        train_rl(dataclasses.replace(config, n_workers=workers), tmp_path / str(workers), quiet=True)
+        weights[workers] = PPO.load(tmp_path / str(workers) / "ppo.zip", device="cpu").policy.state_dict()
+    assert all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
+    resumed = train_rl(dataclasses.replace(config, steps=144, n_workers=1), tmp_path / "2", resume=True, quiet=True)
+    assert resumed["samples"] == 144  # n_workers is no part of the recipe a resume checks
 
 
 def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):

@@ -522,7 +522,7 @@ class GlobalMap:
 
     def explored_area(self) -> float:
         """Area the scanline has observed [m²]."""
-        return float(self.known.sum()) * self.config.cell_size**2
+        return float(np.count_nonzero(self.known)) * self.config.cell_size**2  # count_nonzero: ~8x a bool sum
 
 
 def _blend(avg: np.ndarray, known: np.ndarray, value: np.ndarray, observed: np.ndarray, rate: float) -> None:

@@ -123,13 +123,14 @@ class RLTrainConfig(RLEnvConfig):
     """Options of train-rl: the environment's fields, then PPO's (defaults after SB3's Atari settings, on 2 cores).
 
     Its recipe (every field) is stored in the run directory; ``--resume`` needs the
-    same one, except ``steps``, which may grow.
+    same one, except ``steps``, which may grow, and ``n_workers``, which only sets the speed.
     """
 
     steps: int = 200_000  # env steps (samples) in all; the paper used 2M
-    n_envs: int = 2  # environment processes (SubprocVecEnv; 1 steps the environment in this process)
-    n_steps: int = 256  # rollout length per environment between updates [steps]
-    batch_size: int = 128  # samples per PPO minibatch
+    n_envs: int = 8  # environments: the policy's forward pass takes one observation of each per vector step
+    n_workers: int = 2  # processes that step them, at most n_envs (0: this process); sets the speed, not the run
+    n_steps: int = 128  # rollout length per environment between updates [steps]
+    batch_size: int = 256  # samples per PPO minibatch
     n_epochs: int = 4  # passes over each rollout
     learning_rate: float = 2.5e-4  # Adam learning rate
     gamma: float = 0.99  # discount per step
@@ -149,6 +150,8 @@ class RLTrainConfig(RLEnvConfig):
         for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_workers < 0:
+            problems.append(f"n_workers must be >= 0, got {self.n_workers}")
         if self.batch_size > self.n_steps * self.n_envs:
             problems.append(f"batch_size {self.batch_size} exceeds a rollout of n_steps x n_envs = {self.n_steps * self.n_envs}")
         if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:

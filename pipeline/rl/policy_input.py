@@ -16,6 +16,8 @@ so the policy sees the same inputs in training and under the protocol.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
 from l2m.sim.camera import PinholeCamera
@@ -29,23 +31,30 @@ CROP_CHANNELS = 3  # explored, obstacle, visited
 
 
 def egocentric_crop(
-    window: np.ndarray, corner: tuple[float, float], cell_size: float, pose: tuple[float, float, float], extent: float, pixels: int
+    window: np.ndarray | Sequence[np.ndarray],
+    corner: tuple[float, float],
+    cell_size: float,
+    pose: tuple[float, float, float],
+    extent: float,
+    pixels: int,
 ) -> np.ndarray:
     """(pixels, pixels, C) uint8: the square of side ``extent`` [m] around ``pose``, heading up.
 
-    ``window`` (rows, cols, C) uint8 is a raster of cells of ``cell_size`` [m] whose
-    cell (0, 0) has its corner at world ``corner`` (x, y) [m], rows along +y. It is
-    first shrunk by whole cells (area average, so a thin wall in a coarse crop fades
-    instead of vanishing at random), then rotated and scaled with bilinear sampling.
-    Outside the window reads 0.
+    ``window`` (rows, cols, C) uint8, or its C layers (rows, cols) uint8 (views are
+    fine), is a raster of cells of ``cell_size`` [m] whose cell (0, 0) has its corner
+    at world ``corner`` (x, y) [m], rows along +y. It is first shrunk by whole cells
+    (area average, so a thin wall in a coarse crop fades instead of vanishing at
+    random), then rotated and scaled with bilinear sampling. Outside the window reads 0.
     """
-    channels = window.shape[2]
+    layers = [window[..., i] for i in range(window.shape[2])] if isinstance(window, np.ndarray) else list(window)
+    channels = len(layers)
     shrink = max(int(extent / (pixels * cell_size)), 1)  # whole cells per output pixel, rounded down
-    h, w = (window.shape[0] // shrink) * shrink, (window.shape[1] // shrink) * shrink
+    h, w = (layers[0].shape[0] // shrink) * shrink, (layers[0].shape[1] // shrink) * shrink
     if h == 0 or w == 0:
         return np.zeros((pixels, pixels, channels), np.uint8)
-    if shrink > 1:
-        window = cv2.resize(window[:h, :w], (w // shrink, h // shrink), interpolation=cv2.INTER_AREA)
+    if shrink > 1:  # layer by layer: the same averages, without interleaving the large window first
+        layers = [cv2.resize(layer[:h, :w], (w // shrink, h // shrink), interpolation=cv2.INTER_AREA) for layer in layers]
+    window = cv2.merge(layers)
     cell = cell_size * shrink
     # Inverse map: output pixel (u, v) -> window pixel (cx, cy). The output centre cc is the
     # pose; up (-v) is the heading, left (-u) its left; integer coordinates are pixel centres.
@@ -92,11 +101,12 @@ class PolicyInput:
         n = int(math.ceil(r))
         rows, cols = np.mgrid[-n : n + 1, -n : n + 1]
         self._trail = np.stack([rows[rows**2 + cols**2 <= r * r], cols[rows**2 + cols**2 <= r * r]], axis=1)
+        self._explored_area = 0.0  # the map's, counted once per observation (the reward reads it twice a step)
 
     @property
     def explored_area(self) -> float:
         """Area [m²] the agent's own map has observed (the scorer's definition, on the estimated map)."""
-        return self.map.explored_area()
+        return self._explored_area
 
     def goal_distance(self, pose: tuple[float, float, float]) -> float:
         """Distance [m] from ``pose`` (estimated) to the goal estimate."""
@@ -107,6 +117,7 @@ class PolicyInput:
         cfg = self.config
         pose = obs.odometry
         self.map.integrate(obs.depth, pose, self.camera)
+        self._explored_area = self.map.explored_area()
         grid = self.map.grid
         cells = self._trail + grid.to_cell(np.asarray(pose[:2]))
         cells = cells[grid.contains(cells)]
@@ -136,7 +147,6 @@ class PolicyInput:
         win = (slice(row0, row1), slice(col0, col1))
         known = self.map.known[win]
         obstacle = known & (self.map.occupancy[win] >= self.map.config.obstacle_threshold)
-        layers = np.stack([known, obstacle, self.map.visited[win]], axis=-1).view(np.uint8)  # bool is one byte: 0 / 1
-        np.multiply(layers, np.uint8(255), out=layers)
+        layers = [np.multiply(layer, np.uint8(255), dtype=np.uint8) for layer in (known, obstacle, self.map.visited[win])]  # 0 / 255
         corner = (grid.origin[0] + col0 * grid.cell_size, grid.origin[1] + row0 * grid.cell_size)
         return egocentric_crop(layers, corner, grid.cell_size, pose, extent, self.config.crop_pixels)
