@@ -218,7 +218,7 @@ def evaluate(
 @with_config(RLTrainConfig)
 def train_rl(
     out: Path = typer.Option(..., "--out", help="run directory: ppo.zip, checkpoints/, tb/ (TensorBoard), train_rl.json"),
-    resume: bool = typer.Option(False, "--resume", help="continue OUT from its newest checkpoint (step count, optimiser); its recipe must match, steps may grow"),
+    resume: bool = typer.Option(False, "--resume", help="continue OUT from its newest checkpoint or ppo.zip (step count, optimiser); its recipe must match, steps may grow, n_workers change"),
     quiet: bool = QUIET,
     *,
     config: RLTrainConfig,

@@ -16,8 +16,8 @@ cores oversubscribe). The run directory holds:
   and the training curve (``rollout/ep_rew_mean`` against env steps, read back from the TensorBoard logs);
 - ``curve.png``: that curve, once an episode has finished.
 
-``resume`` continues from the newest checkpoint with its step count, optimiser
-state and TensorBoard run; the environments restart their episodes (their state
+``resume`` continues from the newest checkpoint (or ``ppo.zip``, when the last
+run got further) with its step count, optimiser state and TensorBoard run; the environments restart their episodes (their state
 is not in a checkpoint), so a resumed run is not bit-identical to an
 uninterrupted one.
 """
@@ -58,6 +58,16 @@ def _make_env(config: RLEnvConfig):
 def _checkpoints(out: Path) -> list[tuple[int, Path]]:
     found = [(int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip") if (m := CHECKPOINT_NAME.match(p.name))]
     return sorted(found)
+
+
+def _resume_point(out: Path) -> tuple[int, Path] | None:
+    """The newest of the checkpoints and the last run's ``ppo.zip`` (which also holds the optimiser), by env steps.
+
+    A run ends on a whole rollout, past its last checkpoint: resuming from ``ppo.zip`` loses none of it."""
+    from .rl.agent import model_samples
+
+    found = _checkpoints(out) + ([(model_samples(out / FINAL), out / FINAL)] if (out / FINAL).is_file() else [])
+    return max(found, default=None)
 
 
 def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
@@ -117,9 +127,9 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
             return True
 
     try:
-        found = _checkpoints(out) if resume else []
+        found = _resume_point(out) if resume else None
         if found:
-            start_steps, path = found[-1]
+            start_steps, path = found
             try:
                 model = PPO.load(path, env=venv, device="cpu")
             except Exception as exc:  # noqa: BLE001 - zipfile, torch and SB3 raise many types for a damaged file

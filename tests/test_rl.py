@@ -288,6 +288,7 @@ def test_ppo_run_does_not_depend_on_the_worker_count(tmp_path):
     assert all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
     resumed = train_rl(dataclasses.replace(config, steps=144, n_workers=1), tmp_path / "2", resume=True, quiet=True)
     assert resumed["samples"] == 144  # n_workers is no part of the recipe a resume checks
+    assert resumed["resumed_from"] == 96  # from ppo.zip: the run wrote no checkpoint
 
 
 def test_navigation_policy_on_two_env_processes_drives_ppo_nav(tmp_path):
