@@ -39,7 +39,7 @@ def _rl_run(root: Path) -> None:
 
     run = root / "rl-run"
     (run / CHECKPOINTS).mkdir(parents=True)
-    (run / CONFIG).write_text(json.dumps(recipe_of(RLTrainConfig(n_envs=1))))
+    (run / CONFIG).write_text(json.dumps(recipe_of(RLTrainConfig(n_envs=1, batch_size=128))))
     (run / CHECKPOINTS / "ppo_64_steps.zip").write_bytes(b"PK\x03\x04" + b"\0" * 100)
 
 
@@ -132,7 +132,7 @@ ISSUE_24 = {
     "evaluate a 0-byte model": (["evaluate", "--maps", "1000", "--model", "bad/empty.pt"], "empty.pt: empty file (0 bytes)"),
     "view a 0-byte model": (["view", "--model", "bad/empty.pt", "--dataset", "bad/complete"], "empty.pt: empty file (0 bytes)"),
     "train --resume a 0-byte checkpoint": (["train", "--dataset", "bad/complete", "--resume", "--out", "bad/train-run"], "last.pt: empty file (0 bytes)"),
-    "train-rl --resume a truncated checkpoint": (["train-rl", "--n-envs", "1", "--resume", "--out", "bad/rl-run"], "ppo_64_steps.zip: not a readable PPO checkpoint"),
+    "train-rl --resume a truncated checkpoint": (["train-rl", "--n-envs", "1", "--batch-size", "128", "--resume", "--out", "bad/rl-run"], "ppo_64_steps.zip: not a readable PPO checkpoint"),
     "train an incomplete dataset": (["train", "--dataset", "bad/incomplete"], "incomplete dataset: no manifest.json"),
     "inspect an incomplete dataset": (["inspect", "bad/incomplete"], "incomplete dataset: no manifest.json"),
     "train a manifest listing a shard twice": (["train", "--dataset", "bad/twice"], "listed more than once"),
