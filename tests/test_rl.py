@@ -271,6 +271,9 @@ def test_worker_vec_env_steps_like_sb3s_dummy_vec_env():
     assert workers.get_attr("spec", indices=[2, 0])[0].id == "CartPole-v1"
     with pytest.raises(AttributeError):  # an error in a worker is raised here, and the worker goes on
         workers.env_method("no_such_method", indices=[1])
+    workers.reset()
+    with pytest.raises(AssertionError, match="invalid"):  # CartPole refuses action 5 in the second worker
+        workers.step(np.array([0, 1, 5]))
     ours, theirs = _vec_run(workers, 60), _vec_run(DummyVecEnv(fns), 60)
     assert sum(int(done.sum()) for _, _, done, _ in ours[1:]) >= 3  # episodes ended and were reset
     assert _equal(ours, theirs)

@@ -84,11 +84,14 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper) -> None:
         remote.close()
 
 
-def _receive(remote) -> Any:
-    ok, value = remote.recv()
-    if not ok:
-        raise value
-    return value
+def _receive(remotes: Sequence[Any]) -> list[Any]:
+    """Each remote's answer, in order; every answer is read before a worker's exception is raised, so that
+    no answer is left in a pipe to be mistaken for the next command's."""
+    answers = [remote.recv() for remote in remotes]
+    for ok, value in answers:
+        if not ok:
+            raise value
+    return [value for _, value in answers]
 
 
 def _stack(observations: Sequence[Any]) -> VecEnvObs:
@@ -119,12 +122,13 @@ class WorkerVecEnv(VecEnv):
             self.processes.append(process)
         self.waiting = self.closed = False
         self.remotes[0].send(("spaces", None))
-        observation_space, action_space = _receive(self.remotes[0])
-        super().__init__(n_envs, observation_space, action_space)
+        [spaces] = _receive(self.remotes[:1])
+        super().__init__(n_envs, *spaces)
 
     def _gather(self) -> list:
         """Every worker's answer, in environment order."""
-        return [item for remote in self.remotes for item in _receive(remote)]
+        self.waiting = False
+        return [item for answer in _receive(self.remotes) for item in answer]
 
     def step_async(self, actions: np.ndarray) -> None:
         for remote, part in zip(self.remotes, self.slices):
@@ -133,7 +137,6 @@ class WorkerVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         results = self._gather()
-        self.waiting = False
         obs, rewards, dones, infos, self.reset_infos = zip(*results)
         return _stack(obs), np.array(rewards, np.float32), np.array(dones), list(infos)
 
@@ -173,7 +176,8 @@ class WorkerVecEnv(VecEnv):
             if local:
                 remote.send((cmd, (local, *data)))
                 asked.append((remote, [part.start + i for i in local]))
-        answers = {i: value for remote, globals_ in asked for i, value in zip(globals_, _receive(remote))}
+        replies = _receive([remote for remote, _ in asked])
+        answers = {i: value for (_, globals_), reply in zip(asked, replies) for i, value in zip(globals_, reply)}
         return [answers[i] for i in wanted]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
