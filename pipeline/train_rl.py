@@ -2,11 +2,13 @@
 
     report = train_rl(RLTrainConfig(env=RLEnvConfig(task="exploration"), steps=200_000), "runs/rl")
 
-``n_envs`` environments step in their own processes (SubprocVecEnv; 1 runs in
-this process); the policy and its updates run here on one torch thread (two
-threads on two shared cores oversubscribe). The run directory holds:
+``n_envs`` environments step in ``n_workers`` processes, several to a process
+(:class:`~l2m.pipeline.rl.vec_env.WorkerVecEnv`; 0 workers steps them in this
+process); the policy takes one batch of ``n_envs`` observations per vector step
+and it and its updates run here on one torch thread (two threads on two shared
+cores oversubscribe). The run directory holds:
 
-- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow);
+- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow, ``n_workers`` change);
 - ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically;
 - ``tb/PPO_1/``: SB3's TensorBoard logs (``rollout/ep_rew_mean`` is the training curve);
 - ``ppo.zip``: the final policy, the file ``evaluate --rl-model`` takes;
@@ -14,8 +16,8 @@ threads on two shared cores oversubscribe). The run directory holds:
   and the training curve (``rollout/ep_rew_mean`` against env steps, read back from the TensorBoard logs);
 - ``curve.png``: that curve, once an episode has finished.
 
-``resume`` continues from the newest checkpoint with its step count, optimiser
-state and TensorBoard run; the environments restart their episodes (their state
+``resume`` continues from the newest checkpoint (or ``ppo.zip``, when the last
+run got further) with its step count, optimiser state and TensorBoard run; the environments restart their episodes (their state
 is not in a checkpoint), so a resumed run is not bit-identical to an
 uninterrupted one.
 """
@@ -40,21 +42,32 @@ CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE, TENSORBOARD = "rl_config.json", "trai
 CURVE_TAG = "rollout/ep_rew_mean"  # SB3's mean return of the last RETURN_WINDOW episodes, logged every rollout
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
+FREE_ON_RESUME = {"steps": None, "n_workers": None}  # recipe fields a resume may change
 
 
 def _make_env(config: RLEnvConfig):
-    """One environment, in its own process: numpy only, so one torch thread is plenty."""
-    import torch
+    """One environment (in a worker process: numpy and OpenCV only, one thread each)."""
+    import cv2
 
     from .rl.envs import L2MEnv
 
-    torch.set_num_threads(1)
+    cv2.setNumThreads(1)  # the workers already fill the cores
     return L2MEnv(config)
 
 
 def _checkpoints(out: Path) -> list[tuple[int, Path]]:
     found = [(int(m.group(1)), p) for p in (out / CHECKPOINTS).glob("ppo_*_steps.zip") if (m := CHECKPOINT_NAME.match(p.name))]
     return sorted(found)
+
+
+def _resume_point(out: Path) -> tuple[int, Path] | None:
+    """The newest of the checkpoints and the last run's ``ppo.zip`` (which also holds the optimiser), by env steps.
+
+    A run ends on a whole rollout, past its last checkpoint: resuming from ``ppo.zip`` loses none of it."""
+    from .rl.agent import model_samples
+
+    found = _checkpoints(out) + ([(model_samples(out / FINAL), out / FINAL)] if (out / FINAL).is_file() else [])
+    return max(found, default=None)
 
 
 def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
@@ -67,7 +80,7 @@ def _check_recipe(config: RLTrainConfig, out: Path, resume: bool) -> None:
     if not path.exists():
         raise RLError(f"{path}: no run to resume (start without --resume)")
     recorded = json.loads(path.read_text())
-    message = mismatch_message(path, recorded | {"steps": None}, recipe_of(config) | {"steps": None})
+    message = mismatch_message(path, recorded | FREE_ON_RESUME, recipe_of(config) | FREE_ON_RESUME)
     if message is not None:
         raise RecipeMismatch(message.replace("use --overwrite or another --out", "resume with the recorded options or use another --out"))
 
@@ -79,16 +92,18 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from .progress import stage_progress
     from .rl.features import L2MFeatures
+    from .rl.vec_env import WorkerVecEnv
 
     out = Path(out)
     _check_recipe(config, out, resume)
     torch.set_num_threads(1)
     env_fns = [partial(_make_env, config.env_config) for _ in range(config.n_envs)]
-    venv = VecMonitor(SubprocVecEnv(env_fns) if config.n_envs > 1 else DummyVecEnv(env_fns))
+    workers = min(config.n_workers, config.n_envs)
+    venv = VecMonitor(WorkerVecEnv(env_fns, workers) if workers else DummyVecEnv(env_fns))
 
     class AtomicCheckpoint(CheckpointCallback):
         """SB3's checkpoint schedule and names, written under a temporary name and renamed (crash-safe)."""
@@ -112,9 +127,9 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
             return True
 
     try:
-        found = _checkpoints(out) if resume else []
+        found = _resume_point(out) if resume else None
         if found:
-            start_steps, path = found[-1]
+            start_steps, path = found
             try:
                 model = PPO.load(path, env=venv, device="cpu")
             except Exception as exc:  # noqa: BLE001 - zipfile, torch and SB3 raise many types for a damaged file
