@@ -1,4 +1,4 @@
-"""Command line for the affordance-map pipeline: collect | label | train | evaluate (and train-rl, play, view, inspect, demo).
+"""Command line for the affordance-map pipeline: collect | label | train | evaluate (and train-rl, play, view, inspect, demo, reproduce).
 
 Each command parses its options and calls one library function in ``l2m.pipeline``.
 A stage's options are generated from its config dataclass (:mod:`l2m.options`),
@@ -28,6 +28,7 @@ EvalConfig = "l2m.pipeline.evaluation.protocol:EvalConfig"
 LabelConfig = "l2m.pipeline.labels.backproject:LabelConfig"
 LoopConfig = "l2m.pipeline.loop:LoopConfig"
 PlayConfig = "l2m.pipeline.play:PlayConfig"
+ReproduceConfig = "l2m.pipeline.reproduce:ReproduceConfig"
 RLTrainConfig = "l2m.pipeline.rl.config:RLTrainConfig"
 Ros2ExportConfig = "l2m.pipeline.ros2.config:Ros2ExportConfig"
 Ros2ImportConfig = "l2m.pipeline.ros2.config:Ros2ImportConfig"
@@ -370,6 +371,27 @@ def demo(
     result = run_demo(config, out, quiet=quiet, say=typer.echo)
     typer.echo(f"\nreport: {result['report_md']}\n")
     typer.echo(headline_table(result["report_md"]))
+
+
+@app.command()
+@with_config(ReproduceConfig)
+def reproduce(
+    out: Path = typer.Option(..., "--out", help="directory: logs/, dataset/, model/, eval/ (full protocol), compare/ (compare-sampling), reproduce.json, paper.md"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
+    *,
+    config: ReproduceConfig,
+) -> None:
+    """The paper's experiments at --scale times its sizes (1.0: 100k frames), resumable, into one report OUT/paper.md.
+
+    collect -> label -> train the main model on ~scale x 100k random frames; the full protocol on it (exploration and
+    navigation, each affordance agent beside its geometric twin; PPO rows for --rl-models, the human row for --human);
+    compare-sampling at the same scale (random 20/40/100 %, active 40/100 % of the budget); then paper.md, each
+    figure of the paper beside ours with its 95 % interval and p-value. Run it again to resume after a stop; another
+    recipe into the same OUT is refused. The time it takes: README, "One command for the reproduction".
+    """
+    from l2m.pipeline.reproduce import reproduce as run_reproduce
+
+    typer.echo(run_reproduce(config, out, quiet=quiet, say=typer.echo))
 
 
 def one_line(exc: BaseException) -> str:

@@ -28,7 +28,7 @@ from .train_config import TrainConfig
 
 
 class DemoError(L2MError):
-    """A stage of the demo failed; the message names the stage and the problem."""
+    """A stage of the demo's (or reproduce's) chain failed; the message names the stage and the problem."""
 
 
 @dataclass(frozen=True)
@@ -64,35 +64,48 @@ def demo(config: DemoConfig, out_dir: str | Path, *, quiet: bool = False, say=pr
 
     ``say`` receives one line per stage as it finishes (``print`` by default).
     """
-    from .train import train  # torch, only once the demo runs
-
     out = Path(out_dir)
-    logs, dataset, model, evaluation = out / "logs", out / "dataset", out / "model", out / "eval"
-    seconds: dict[str, float] = {}
     run_on = {"workers": config.workers, "ray": config.ray, "overwrite": config.overwrite}  # the units' stages
+    built = build_model(config.collect, config.label, config.train, out, run_on, quiet=quiet, say=say)
+    seconds, evaluation = built["seconds"], out / "eval"
+    t0 = time.perf_counter()
+    report = evaluate(replace(config.evaluate, **run_on), built["model"], evaluation, quiet=quiet)
+    seconds["evaluate"] = time.perf_counter() - t0
+    say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
+    return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}
+
+
+def build_model(
+    collect_config: CollectConfig, label_config: LabelConfig, train_config: TrainConfig, out: Path, run_on: dict[str, Any],
+    *, quiet: bool = False, say=print,
+) -> dict[str, Any]:
+    """collect -> label -> train into ``out/logs``, ``out/dataset``, ``out/model`` (each resumes); the chain
+    that demo and reproduce share. ``run_on``: the execution fields (workers, ray, overwrite) of the stages.
+
+    Returns ``model`` (best.pt), the stages' reports (``collect``, ``label``, ``train``) and ``seconds`` per stage.
+    """
+    from .train import train  # torch, only once the chain runs
+
+    logs, dataset, model = out / "logs", out / "dataset", out / "model"
+    seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    collected = collect(replace(config.collect, **run_on), logs, quiet=quiet)
+    collected = collect(replace(collect_config, **run_on), logs, quiet=quiet)
     seconds["collect"] = time.perf_counter() - t0
     say(f"collect: {collected['walks']} walks, {collected['frames']} frames in {logs} ({seconds['collect']:.0f} s)")
 
     t0 = time.perf_counter()
-    labelled = label(replace(config.label, **run_on), logs, dataset, quiet=quiet)
+    labelled = label(replace(label_config, **run_on), logs, dataset, quiet=quiet)
     seconds["label"] = time.perf_counter() - t0
     if labelled.get("failed"):
         raise DemoError(f"label: {len(labelled['failed'])} log(s) failed: {', '.join(f['log'] for f in labelled['failed'])}")
     say(f"label: {labelled['frames']} frames into {dataset} ({seconds['label']:.0f} s)")
 
     t0 = time.perf_counter()
-    trained = train(replace(config.train, resume=True, overwrite=config.overwrite), dataset, model, quiet=quiet)
+    trained = train(replace(train_config, resume=True, overwrite=run_on.get("overwrite", False)), dataset, model, quiet=quiet)
     seconds["train"] = time.perf_counter() - t0
-    say(f"train: {config.train.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
-
-    t0 = time.perf_counter()
-    report = evaluate(replace(config.evaluate, **run_on), model / "best.pt", evaluation, quiet=quiet)
-    seconds["evaluate"] = time.perf_counter() - t0
-    say(f"evaluate: {evaluation} ({seconds['evaluate']:.0f} s)")
-    return {"report": report, "report_md": str(evaluation / "report.md"), "seconds": seconds}
+    say(f"train: {train_config.arch}, {trained['epochs']} epochs into {model} ({seconds['train']:.0f} s)")
+    return {"model": model / "best.pt", "collect": collected, "label": labelled, "train": trained, "seconds": seconds}
 
 
 def headline_table(report_md: str | Path) -> str:

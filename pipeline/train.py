@@ -409,7 +409,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
     }
 
     scalars = EpochScalars(out if ranks.writes else None, start_epoch)
-    if history:
+    if history and start_epoch < config.epochs:  # a finished run resumed writes nothing (no new event file)
         scalars.add(history[-1])  # again: a kill may have come between the checkpoint and its scalars
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task("train", total=total_steps, completed=start_epoch * steps_per_epoch, rate="")

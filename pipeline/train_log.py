@@ -70,21 +70,24 @@ class EpochScalars:
 
     resumed_epoch: the last epoch a resumed checkpoint holds (0 for a fresh run);
     events from it on (of a killed run, or of the run an overwrite replaces) are purged.
+    The event file is opened at the first epoch's record, so a resume of a finished run adds none.
     """
 
     def __init__(self, out: Path | None, resumed_epoch: int) -> None:
         self.writer = None
         self.status = NO_TENSORBOARD
+        self.purge_step = max(resumed_epoch, 1)
         if out is not None and importlib.util.find_spec("tensorboard") is not None:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(str(out / TENSORBOARD), purge_step=max(resumed_epoch, 1))
             self.status = str(out / TENSORBOARD)
 
     def add(self, record: dict[str, Any]) -> None:
         """One epoch's history record (its ``epoch`` is the step)."""
-        if self.writer is None:
+        if self.status == NO_TENSORBOARD:
             return
+        if self.writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(self.status, purge_step=self.purge_step)
         for tag, field in SCALARS.items():
             if record.get(field) is not None:
                 self.writer.add_scalar(tag, float(record[field]), global_step=int(record["epoch"]))

@@ -230,16 +230,30 @@ def _paired_ratio(results: list[dict], task: str, split: str, agent: str, baseli
     }
 
 
+def task_value(task: str, config):
+    """The per-episode figure a task's ratios compare: the explored area [m²] (exploration), or success at the
+    headline damage budget, 1 or 0 (navigation)."""
+    budget = config.navigation_max_damage
+    return (lambda r: r["explored_area"]) if task == "exploration" else (lambda r: float(_success(r, budget)))
+
+
+def _result_order(r: dict) -> tuple:
+    # One order for the sums: float addition is not associative, and a resumed evaluation lists its results
+    # in another order (a curve point once came out 182.79 and 182.789 for the same episodes).
+    return r["task"], r.get("agent", ""), r.get("model", ""), r["map_seed"], r.get("run", 0)
+
+
+def paired_ratio(results: list[dict], config, task: str, split: str, agent: str, baseline: str) -> dict[str, Any]:
+    """``agent`` over ``baseline`` in ``task`` (:func:`task_value`) on the maps both ran: ``ratio``, ``ci95``, ``p_value``."""
+    return _paired_ratio(sorted(results, key=_result_order), task, split, agent, baseline, task_value(task, config))
+
+
 def _ratios(results: list[dict], config, exploration: dict, navigation: dict) -> dict[str, Any]:
     """Each affordance agent over its geometric twin (``ratios[task]``) and over the depth-image geometric agent
     (``ratios[task + "_vs_depth"]``): per split, ``<agent>``, ``<agent>_ci95``, ``<agent>_p_value``."""
-    headline = config.navigation_max_damage
-    figures = {
-        "exploration": (exploration, lambda r: r["explored_area"]),
-        "navigation": (navigation, lambda r: float(_success(r, headline))),
-    }
     ratios: dict[str, Any] = {}
-    for task, (table, value) in figures.items():
+    for task, table in (("exploration", exploration), ("navigation", navigation)):
+        value = task_value(task, config)
         for suffix, baseline_of in (("", _twin), ("_vs_depth", lambda a: _twin(a) + DEPTH)):
             ratios[task + suffix] = {}
             for split, agents in table.items():
@@ -319,11 +333,10 @@ def _comparisons(results: list[dict], config) -> dict[str, dict]:
     Segmentation: A's IoU minus B's, of the non-navigable class and of each hazard, with the
     bootstrap interval of the difference and the swap permutation p (:mod:`~l2m.pipeline.evaluation.stats`).
     """
-    budget = config.navigation_max_damage
     out: dict[str, dict] = {}
     for pair in config.compare:
         a, b = pair.split("/")
-        nav = _paired_ratio(results, "navigation", "all", f"nav+affordance[{a}]", f"nav+affordance[{b}]", lambda r: float(_success(r, budget)))
+        nav = paired_ratio(results, config, "navigation", "all", f"nav+affordance[{a}]", f"nav+affordance[{b}]")
         row: dict[str, Any] = {"navigation_success_ratio": nav["ratio"], "navigation_success_ratio_ci95": nav["ci95"],
                                "navigation_success_ratio_p_value": nav["p_value"]}
         mine, theirs = _segmentation_results(results, a), _segmentation_results(results, b)
@@ -345,9 +358,7 @@ def aggregate(results: list[dict[str, Any]], config) -> dict[str, Any]:
     """The report dict (without model and config) from every unit's result. Only the order of the models
     (the first model's segmentation is the headline's) is taken from the order of ``results``."""
     models = list(dict.fromkeys(r.get("model", "") for r in results if r["task"] == "segmentation"))
-    # One order for the sums: float addition is not associative, and a resumed evaluation lists its results
-    # in another order (a curve point once came out 182.79 and 182.789 for the same episodes).
-    results = sorted(results, key=lambda r: (r["task"], r.get("agent", ""), r.get("model", ""), r["map_seed"], r.get("run", 0)))
+    results = sorted(results, key=_result_order)  # one order for the sums (_result_order)
     exploration = _exploration(results, config)
     navigation = _navigation(results, config)
     ratios = _ratios(results, config, exploration, navigation)
@@ -401,7 +412,7 @@ def _with_ci(row: dict, key: str, digits: int = 2) -> str:
     return f"{_fmt(row[key], digits)} {_ci(row.get(key + '_ci95'), digits)}"
 
 
-def _figure_cell(row: dict, key: str, digits: int = 2) -> str:
+def figure_cell(row: dict, key: str, digits: int = 2) -> str:
     """``value [low, high], p = ...`` of a figure with its ``_ci95`` and ``_p_value`` beside it; "n/a" without it."""
     if row.get(key) is None:
         return "n/a"
@@ -410,7 +421,7 @@ def _figure_cell(row: dict, key: str, digits: int = 2) -> str:
 
 
 def _ratio_cell(ratios: dict, split: str, agent: str) -> str:
-    return _figure_cell(ratios[split], agent) if agent in ratios.get(split, {}) else ""
+    return figure_cell(ratios[split], agent) if agent in ratios.get(split, {}) else ""
 
 
 def write_markdown(report: dict[str, Any]) -> str:
@@ -503,8 +514,8 @@ def write_markdown(report: dict[str, Any]) -> str:
 
 
 def _comparison_row(pair: str, row: dict, first: str = "") -> str:
-    cells = [_figure_cell(row, "navigation_success_ratio")] + [
-        _figure_cell(row, f"iou_{k}_difference" if k else "iou_difference", 3) for k in ("",) + HAZARDS
+    cells = [figure_cell(row, "navigation_success_ratio")] + [
+        figure_cell(row, f"iou_{k}_difference" if k else "iou_difference", 3) for k in ("",) + HAZARDS
     ]
     return f"| {first}{pair.replace('/', ' / ')} | " + " | ".join(cells) + " |"
 
