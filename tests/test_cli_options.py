@@ -16,12 +16,13 @@ from l2m.pipeline.evaluate import EvalConfig
 from l2m.pipeline.labels.backproject import LabelConfig
 from l2m.pipeline.loop import LoopConfig
 from l2m.pipeline.play import PlayConfig
+from l2m.pipeline.reproduce import ReproduceConfig
 from l2m.pipeline.stage import EXECUTION_HELP, is_execution
 from l2m.pipeline.train import TrainConfig
 from typer.main import get_command
 
 COMMANDS = {"collect": CollectConfig, "label": LabelConfig, "train": TrainConfig, "evaluate": EvalConfig, "play": PlayConfig,
-            "loop": LoopConfig, "compare-sampling": CompareConfig}
+            "loop": LoopConfig, "compare-sampling": CompareConfig, "reproduce": ReproduceConfig}
 
 
 def leaf_fields(cls: type, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], dataclasses.Field, type]]:

@@ -27,7 +27,7 @@ TINY = ReproduceConfig(
     scale=0.0004,
     maps="0,1",
     resolution="64x48",
-    train=TrainConfig(epochs=1, batch_size=8),
+    train=TrainConfig(epochs=1, batch_size=8, threads=1),  # one thread: on 2 busy cores more ran several times slower
     evaluate=EvalConfig(maps="1000,1001", runs=1, exploration_steps=25, navigation_steps=25, segmentation_frames=3,
                         coverage_every=5, success_radius=200.0),
     sampling_eval=replace(CompareConfig().eval, maps="1000,1001", runs=1, navigation_steps=25, segmentation_frames=3, success_radius=200.0),
