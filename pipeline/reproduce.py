@@ -93,7 +93,7 @@ class ReproduceConfig:
 
     @property
     def collect_config(self) -> CollectConfig:
-        """The main model's random walks: enough walks per map for about :attr:`budget` frames."""
+        """The main model's random walks: enough walks per map for about :attr:`budget` frames (one at least)."""
         walks = max(1, math.ceil(self.budget / (len(parse_map_spec(self.maps)) * FRAMES_PER_WALK)))
         return CollectConfig(maps=self.maps, walks_per_map=walks, resolution=self.resolution, seed=self.seed)
 
