@@ -194,8 +194,13 @@ def _versus(report: dict, key: str) -> dict:
     return _figure(False) if row is None else _figure(True, row["ratio"], row["ci95"], row["p_value"])
 
 
+SIGNIFICANT = 0.05  # a bound holds (or fails) only where the paired test also rejects "no difference" at this p
+
+
 def reading(claim: tuple[str, float] | None, figure: dict) -> str:
-    """How our figure stands to the paper's claim: ``("about", v)`` a value, ``("above", v)`` a bound."""
+    """How our figure stands to the paper's claim: ``("about", v)`` a value (our interval against it),
+    ``("above", v)`` a bound (our interval beyond it and p < :data:`SIGNIFICANT`; with few maps a
+    percentile interval can clear the bound while the permutation test does not)."""
     if claim is None or figure["x"] is None:
         return "-"
     kind, v = claim
@@ -204,7 +209,12 @@ def reading(claim: tuple[str, float] | None, figure: dict) -> str:
     high = math.inf if high is None else high
     if kind == "about":
         return "the paper's value is inside our interval" if low <= v <= high else "ours is larger" if low > v else "ours is smaller"
-    return f"holds (interval above {v:g})" if low > v else f"the opposite (interval below {v:g})" if high < v else f"not shown (interval contains {v:g})"
+    significant = figure["x_p_value"] is not None and figure["x_p_value"] < SIGNIFICANT
+    if significant and low > v:
+        return f"holds (interval above {v:g}, p < {SIGNIFICANT:g})"
+    if significant and high < v:
+        return f"fails (interval below {v:g}, p < {SIGNIFICANT:g})"
+    return f"not shown (interval contains {v:g})" if low <= v <= high else f"not shown (p ≥ {SIGNIFICANT:g})"
 
 
 def paper_rows(main: dict, sampling: dict) -> list[tuple[str, str, tuple[str, float] | None, dict, str, str]]:

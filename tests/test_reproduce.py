@@ -135,10 +135,11 @@ def test_reading_says_how_our_interval_stands_to_the_papers_claim():
     figure = {"x": 1.3, "x_ci95": [1.1, 1.5], "x_p_value": 0.01}
     assert reading(("about", 1.45), figure) == "the paper's value is inside our interval"
     assert reading(("about", 1.6), figure) == "ours is smaller"
-    assert reading(("above", 1.0), figure) == "holds (interval above 1)"
+    assert reading(("above", 1.0), figure) == "holds (interval above 1, p < 0.05)"
     assert reading(("above", 1.1), figure) == "not shown (interval contains 1.1)"
-    assert reading(("above", 1.0), {"x": 0.5, "x_ci95": [0.2, 0.9]}) == "the opposite (interval below 1)"
-    assert reading(("above", 1.0), {"x": 3.0, "x_ci95": [0.8, None]}) == "not shown (interval contains 1)"  # an open end
+    assert reading(("above", 1.0), figure | {"x_p_value": 0.125}) == "not shown (p ≥ 0.05)"  # the interval alone is not enough
+    assert reading(("above", 1.0), {"x": 0.5, "x_ci95": [0.2, 0.9], "x_p_value": 0.01}) == "fails (interval below 1, p < 0.05)"
+    assert reading(("above", 1.0), {"x": 3.0, "x_ci95": [0.8, None], "x_p_value": 0.5}) == "not shown (interval contains 1)"  # an open end
     assert reading(None, figure) == "-"
 
 
