@@ -51,8 +51,8 @@ def ray_address_problem(address: str | None) -> str | None:
     return f"ray must be local, auto, HOST:PORT or ray://HOST:PORT, got {address!r}"
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    """Worker initializer: exit as soon as the parent process is gone.
+def exit_with_parent(parent_pid: int) -> None:
+    """Exit this process as soon as ``parent_pid`` is no longer its parent (a worker initializer; a training rank).
 
     A parent killed with SIGKILL cannot stop its workers, and an orphan would go
     on writing its unit's temporary file, the very file a resumed run writes
@@ -115,7 +115,7 @@ def _in_process(fn: Callable[[U], R], unit: U, retries: int) -> R | UnitFailure:
 
 def _in_pool(fn: Callable[[U], R], units: list[U], workers: int, retries: int) -> Iterator[tuple[U, R | UnitFailure]]:
     context = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         pending: dict[Future, tuple[U, int]] = {}  # future -> (unit, attempt)
         todo = iter(units)
         try:

@@ -40,6 +40,7 @@ import torch.distributed as dist
 
 from l2m.errors import L2MError
 
+from .executor import exit_with_parent
 from .train_config import TrainError
 
 T = TypeVar("T")
@@ -103,9 +104,12 @@ def leave_group(ranks: Ranks) -> None:
         dist.destroy_process_group()
 
 
-def _rank_main(train: Callable[..., dict[str, Any]], config: Any, dataset_dir: str, out: str, quiet: bool) -> dict[str, Any]:
+def _rank_main(train: Callable[..., dict[str, Any]], config: Any, dataset_dir: str, out: str, quiet: bool, launcher_pid: int) -> dict[str, Any]:
     """One rank of :func:`launch` (a module-level function: the launcher pickles it into a fresh process).
-    A one-line ``L2MError`` comes back as a value, so the parent can raise it as such."""
+    A one-line ``L2MError`` comes back as a value, so the parent can raise it as such. The rank ends within
+    ``PARENT_POLL_S`` of its launcher's death: the launcher holds OUT's lock for it, and a resume may take
+    that lock as soon as the launcher is gone."""
+    exit_with_parent(launcher_pid)
     try:
         return {"report": train(config, dataset_dir, out, quiet=quiet or os.environ.get("RANK") != "0")}
     except L2MError as exc:
@@ -129,7 +133,7 @@ def launch(train: Callable[..., dict[str, Any]], config: Any, dataset_dir: Path,
         start_method="spawn",
     )
     try:
-        results = elastic_launch(launch_config, _rank_main)(train, config, str(dataset_dir), str(out), quiet)
+        results = elastic_launch(launch_config, _rank_main)(train, config, str(dataset_dir), str(out), quiet, os.getpid())
     except ChildFailedError as exc:  # a rank died outside our errors (its traceback is on stderr above)
         rank, failure = exc.get_first_failure()
         cause = failure.message.get("message", "") if isinstance(failure.message, dict) else str(failure.message)

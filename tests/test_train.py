@@ -319,6 +319,36 @@ def json_lines(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+def test_kill_9_of_the_nproc_2_launcher_then_resume_equals_an_uninterrupted_two_rank_run(tmp_path: Path) -> None:
+    """SIGKILL of ``train --nproc 2``'s launcher after the first epoch: its ranks end with it (they would otherwise
+    write on beside the resume that the released lock lets in), and --resume with 2 ranks finishes to the bytes of
+    a 2-rank run never stopped."""
+    data = write_dataset(tmp_path / "dataset", frames_per_map=16)
+    whole = run_cli(data, tmp_path / "whole", "--nproc", "2")
+    killed = run_cli(data, tmp_path / "killed", "--nproc", "2")
+    log = tmp_path / "killed" / "train.json"
+    deadline = time.monotonic() + 300
+    while not (log.exists() and log.read_text().strip()) and killed.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    ranks = subprocess.run(["pgrep", "-P", str(killed.pid)], capture_output=True, text=True).stdout.split()
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert killed.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    assert len(ranks) >= 2  # the two ranks (and multiprocessing's resource tracker)
+    gone_by = time.monotonic() + 2.0  # ten times PARENT_POLL_S: the ranks watch their launcher's pid
+    while any(Path(f"/proc/{pid}").exists() for pid in ranks) and time.monotonic() < gone_by:
+        time.sleep(0.05)
+    assert not any(Path(f"/proc/{pid}").exists() for pid in ranks), "ranks outlived their launcher"
+    epochs_done = read_checkpoint(tmp_path / "killed" / "last.pt")["epoch"]
+    assert 1 <= epochs_done < 4 and len(log.read_text().splitlines()) == epochs_done
+    resumed = run_cli(data, tmp_path / "killed", "--resume", "--nproc", "2")
+    assert whole.wait(timeout=300) == 0, whole.stderr.read().decode()
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
+    for name in ("last.pt", "best.pt"):
+        assert (tmp_path / "whole" / name).read_bytes() == (tmp_path / "killed" / name).read_bytes(), name
+    assert [r["epoch"] for r in json_lines(log)] == [1, 2, 3, 4]
+
+
 def test_best_rule_ema_keeps_the_last_epochs_moving_average_and_it_loads_as_a_model(dataset: Path, tmp_path: Path) -> None:
     train(TrainConfig(**TINY, best="ema"), dataset, tmp_path / "run", quiet=True)
     last, best = read_checkpoint(tmp_path / "run" / "last.pt"), read_checkpoint(tmp_path / "run" / "best.pt")
