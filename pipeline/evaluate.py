@@ -47,6 +47,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -167,6 +168,7 @@ def run_evaluation(
     live_token: str | None = None,
     human: str | Path | None = None,
     rl_models: tuple[str | Path, ...] = (),
+    extra_report: Callable[[Evaluation], dict[str, Any]] | None = None,
 ) -> Evaluation:
     """Run (or resume) every unit of the evaluation, write its report (:func:`write_report`); returns the evaluation.
 
@@ -174,6 +176,7 @@ def run_evaluation(
     live: HOST:PORT to stream each episode to Foxglove as it runs (one at a time: workers 1, replays on)
     human: a ``cli.py play --out`` directory whose results join the report as ``human`` rows
     rl_models: train-rl models, at most one per task; each adds its agent (``ppo``, ``ppo-nav``)
+    extra_report: figures of the finished evaluation to merge into its report (written once, while the folder is locked)
 
     ``config.workers`` and ``config.ray`` say where the units run (:func:`~l2m.pipeline.executor.run_units`).
     Units that fail every attempt are named in an :class:`EvaluateError` raised
@@ -255,7 +258,7 @@ def run_evaluation(
                 raise EvaluateError(failure_line(named, len(units), "units"))
             results = [r for batch_results in done.results for r in batch_results]
             evaluation = Evaluation(config, results + extra, model, model_sha256, rl_paths, learned_samples(config, checkpoints, rl_paths))
-            return replace(evaluation, report=write_report(evaluation, out))
+            return replace(evaluation, report=write_report(evaluation, out, extra=extra_report(evaluation) if extra_report else None))
     finally:
         if threads is not None:  # units in this process set torch to one thread: give the caller theirs back
             import torch

@@ -45,7 +45,7 @@ from l2m.sim.maps import parse_map_spec
 from .collect import CollectConfig
 from .compare_sampling import PAPER_BUDGET, CompareConfig, compare_sampling
 from .demo import build_model
-from .evaluate import EvalConfig, Evaluation, run_evaluation, write_report
+from .evaluate import EvalConfig, Evaluation, run_evaluation
 from .evaluation.report import figure_cell, paired_ratio
 from .labels.backproject import LabelConfig
 from .stage import execution, locks_output, mismatch_message, recipe_of, selection
@@ -146,9 +146,8 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Fal
     built = build_model(config.collect_config, config.label, config.train, out, run_on, quiet=quiet, say=say)
 
     t0 = time.perf_counter()
-    evaluation = run_evaluation(config.eval_config, built["model"], out / "eval", quiet=quiet,
-                                human=config.human or None, rl_models=config.rl_models)
-    write_report(evaluation, out / "eval", extra={"versus": versus(evaluation)})
+    evaluation = run_evaluation(config.eval_config, built["model"], out / "eval", quiet=quiet, human=config.human or None,
+                                rl_models=config.rl_models, extra_report=lambda done: {"versus": versus(done)})
     say(f"evaluate: {len(evaluation.results)} results, report {out / 'eval' / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
 
     t0 = time.perf_counter()
