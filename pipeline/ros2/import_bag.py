@@ -41,7 +41,7 @@ import numpy as np
 from l2m.datasets.errors import DatasetError
 from l2m.datasets.files import atomic_path, write_json_atomic
 from l2m.datasets.mcap.reader import read_metadata
-from l2m.datasets.walk_log import METADATA_NAME, WalkEvent, WalkLogWriter
+from l2m.datasets.walk_log import METADATA_NAME, WalkLogWriter, step_events
 from l2m.pipeline.executor import UnitFailure, run_units
 from l2m.pipeline.progress import stage_progress
 from l2m.pipeline.stage import is_done, recipe_of
@@ -381,12 +381,12 @@ def _write_frames(job: _BagImport, log: WalkLogWriter, frames) -> None:
                 counts["walks"] += 1
             else:
                 log.stamp(pending.t_ns)
-            events = ([WalkEvent(step, "damage", damage)] if damage > 0 else []) + ([WalkEvent(step, "bump")] if bump else [])
+            feedback = Feedback(damage=damage, bump=bump, health=0.0)
             counts["bumps"] += kinds.count("bump")
             counts["takeovers"] += kinds.count("takeover")
             counts["damage_events"] += kinds.count("damage")
             obs = Observation(rgb=pending.rgb, depth=pending.depth, odometry=pending.pose)
-            log.write_frame(step, obs, Feedback(damage=damage, bump=bump, health=0.0), None, None, events, last=last)
+            log.write_frame(step, obs, feedback, None, None, step_events(step, feedback), last=last)
             counts["frames"] += 1
             step = 0 if last else step + 1
         pending = frame
