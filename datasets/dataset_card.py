@@ -146,7 +146,7 @@ Measured on these very frames against the simulator's per-pixel ground truth
 
 | column | type | meaning |
 |---|---|---|
-""" + "\n".join(f"| `{name}` | {'image (PNG)' if name in images else dtype} | {meaning} |" for name, dtype, meaning in COLUMNS) + f"""
+""" + "\n".join(f"| `{name}` | {'image (PNG)' if name in images else dtype} | {meaning} |" for name, dtype, meaning in COLUMNS) + """
 
 """ + _reading(width, height, images, splits[0][0]) + f"""
 ## License
@@ -176,7 +176,7 @@ def _reading(width: int, height: int, images: Sequence[str], split: str) -> str:
         decode = f"""rgb = np.asarray(row["rgb"])  # ({height}, {width}, 3) uint8, a PNG
 depth_m = np.asarray(row["depth"]) / 1000.0  # a 16-bit PNG of millimetres, 0 = no reading
 label = np.asarray(row["label"])  # a palette PNG whose pixel values are the labels"""
-        stored = f"Images are PNG `Image` features (the Hub's viewer shows them): `rgb` RGB, `depth` 16-bit millimetres, `label` and `gt_navigability` palette PNGs whose pixel values are the label values (the palette only colours them). `weight` stays raw little-endian float32 bytes."
+        stored = "Images are PNG `Image` features (the Hub's viewer shows them): `rgb` RGB, `depth` 16-bit millimetres, `label` and `gt_navigability` palette PNGs whose pixel values are the label values (the palette only colours them). `weight` stays raw little-endian float32 bytes."
     else:
         decode = f"""rgb = np.frombuffer(row["rgb"], np.uint8).reshape({height}, {width}, 3)
 depth_m = np.frombuffer(row["depth"], "<u2").reshape({height}, {width}) / 1000.0

@@ -48,7 +48,7 @@ from .demo import build_model
 from .evaluate import EvalConfig, Evaluation, run_evaluation
 from .evaluation.report import figure_cell, paired_ratio
 from .labels.backproject import LabelConfig
-from .stage import execution, locks_output, mismatch_message, recipe_of, selection
+from .stage import execution, locks_output, mismatch_message, recipe_of
 from .train_config import TrainConfig
 
 RECIPE_NAME, PAPER_NAME = "reproduce.json", "paper.md"
@@ -80,8 +80,7 @@ class ReproduceConfig:
     def __post_init__(self) -> None:
         problems = []
         try:
-            self.compare_config
-            self.collect_config
+            self.compare_config, self.collect_config  # noqa: B018 (building the sub-stages' configs validates them)
         except L2MError as exc:
             problems.append(str(exc))
         invalid("reproduce config", problems)

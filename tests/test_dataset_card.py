@@ -110,7 +110,7 @@ def test_hf_datasets_reads_the_hub_copys_images_as_images(labelled):
     _, out = labelled
     code = ("import os; from datasets import load_dataset, Image\n"
             "d = load_dataset(os.getcwd())\n"
-            f"print(sorted(n for n, f in d['train'].features.items() if isinstance(f, Image)))\n")
+            "print(sorted(n for n, f in d['train'].features.items() if isinstance(f, Image)))\n")
     result = run_in(out / HUB_DIR, code)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().splitlines()[-1] == str(sorted(IMAGE_COLUMNS))

@@ -249,7 +249,7 @@ class _GoalWithPath:
 
 
 def test_an_exploration_goal_whose_path_never_shortens_is_given_up_and_one_that_shortens_is_kept():
-    from synthetic_room import SyntheticRoom, run_episode
+    from synthetic_room import SyntheticRoom
 
     config = make_agent("frontier").config
     for shrinking in (False, True):
