@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -10,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import alive
 from l2m.errors import ConfigError
 from l2m.pipeline.collect import CollectConfig
 from l2m.pipeline.executor import ExecutorError, UnitFailure, run_units
@@ -79,16 +79,6 @@ def _cmdline(pid: str) -> bytes:
         return b""
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie is dead but keeps its pid until reaped
-    stat = Path(f"/proc/{pid}/stat")
-    return not (stat.exists() and stat.read_text().split(")")[-1].split()[0] == "Z")
-
-
 @pytest.mark.skipif(not Path("/proc").is_dir() or not sys.platform.startswith("linux"), reason="finds the workers through /proc")
 def test_workers_exit_when_their_parent_is_killed(tmp_path):
     # Each unit sleeps long enough that a worker left to itself would still be running at the end.
@@ -106,6 +96,6 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
     parent.send_signal(signal.SIGKILL)
     parent.wait()
     deadline = time.monotonic() + 5
-    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not any(_alive(pid) for pid in workers), "a worker outlived its killed parent"
+    assert not any(alive(pid) for pid in workers), "a worker outlived its killed parent"

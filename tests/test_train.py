@@ -22,6 +22,7 @@ from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, tra
 from l2m.pipeline.train_config import BEST_RULES
 from l2m.pipeline.train_log import CURVE
 from l2m.sim.camera import PinholeCamera
+from processes import alive
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -336,9 +337,9 @@ def test_kill_9_of_the_nproc_2_launcher_then_resume_equals_an_uninterrupted_two_
     assert killed.returncode == -signal.SIGKILL, "the run finished before it could be killed"
     assert len(ranks) >= 2  # the two ranks (and multiprocessing's resource tracker)
     gone_by = time.monotonic() + 2.0  # ten times PARENT_POLL_S: the ranks watch their launcher's pid
-    while any(Path(f"/proc/{pid}").exists() for pid in ranks) and time.monotonic() < gone_by:
+    while any(alive(pid) for pid in ranks) and time.monotonic() < gone_by:
         time.sleep(0.05)
-    assert not any(Path(f"/proc/{pid}").exists() for pid in ranks), "ranks outlived their launcher"
+    assert not any(alive(pid) for pid in ranks), "ranks outlived their launcher"
     epochs_done = read_checkpoint(tmp_path / "killed" / "last.pt")["epoch"]
     assert 1 <= epochs_done < 4 and len(log.read_text().splitlines()) == epochs_done
     resumed = run_cli(data, tmp_path / "killed", "--resume", "--nproc", "2")
