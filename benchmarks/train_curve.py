@@ -90,6 +90,23 @@ def summarise(rows: list[dict], out: Path) -> None:
             ),
             flush=True,
         )
+    # Not a per-epoch score, so no correlation: at the last epoch, keep the raw weights or their EMA,
+    # whichever has the lower validation hazard loss (a candidate rule, written down before the runs that test it).
+    last = rows[-1]
+    kept = "ema" if last["ema_val_hazard_loss"] < last["val_hazard_loss"] else "raw"
+    print(
+        json.dumps(
+            {
+                "curve": "rule",
+                "rule": "last_lower_hazard_loss",
+                "picks_epoch": last["epoch"],
+                "picks_weights": kept,
+                "picked_test_iou_gt": round(float(last["test_iou_gt" if kept == "raw" else "ema_test_iou_gt"]), 4),
+                "best_test_iou_gt": round(float(max(max(r["test_iou_gt"], r["ema_test_iou_gt"]) for r in rows)), 4),
+            }
+        ),
+        flush=True,
+    )
     plot(rows, out / "epoch_curve.png")
 
 
@@ -124,6 +141,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=15)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--arch", default="unet-small")
+    parser.add_argument("--seed", type=int, default=0, help="the trainer's seed (weights, data order, flips)")
     parser.add_argument("--from-log", type=Path, help="only summarise the epoch lines of an earlier run's output (a run stopped early)")
     args = parser.parse_args()
     out = Path(args.out)
@@ -132,7 +150,7 @@ def main() -> None:
         summarise([r for r in lines if r["curve"] == "epoch"], out)
         return
     run = out / "run"
-    config = TrainConfig(arch=args.arch, epochs=args.epochs, threads=args.threads, resume=(run / LAST).exists())
+    config = TrainConfig(arch=args.arch, epochs=args.epochs, threads=args.threads, seed=args.seed, resume=(run / LAST).exists())
     test = ShardDataset(args.test, shuffle=False, seed=0)
     rows: list[dict] = []
     done = threading.Event()
