@@ -57,7 +57,9 @@ from l2m.datasets.manifest import sha256_file
 
 from .evaluation.episode import run_episodes
 from .evaluation.protocol import EvalConfig, EvaluateError, model_agents, model_name, uses_model
-from .evaluation.report import aggregate, write_markdown, write_plots
+from .evaluation.markdown import write_markdown
+from .evaluation.plots import write_plots
+from .evaluation.report import aggregate
 from .evaluation.scoring import segmentation_result
 from .evaluation.units import RESULT_VERSION, Unit, batches, plan_units, stored_batch, stored_recipe, stored_units
 from .nav.agents import RL_AGENT_NAMES

@@ -46,7 +46,8 @@ from .collect import CollectConfig
 from .compare_sampling import PAPER_BUDGET, CompareConfig, compare_sampling
 from .demo import build_model
 from .evaluate import EvalConfig, Evaluation, run_evaluation
-from .evaluation.report import figure_cell, paired_ratio
+from .evaluation.markdown import figure_cell
+from .evaluation.report import paired_ratio
 from .labels.backproject import LabelConfig
 from .stage import execution, locks_output, mismatch_message, recipe_of
 from .train_config import TrainConfig
@@ -168,7 +169,7 @@ def compare_report(out: Path, config: ReproduceConfig) -> Path:
 
 
 def _figure(ran: bool, value: Any = None, ci: Any = None, p: Any = None) -> dict:
-    """A figure as :func:`~l2m.pipeline.evaluation.report.figure_cell` reads it (key ``x``); ``ran``: whether its report has it."""
+    """A figure as :func:`~l2m.pipeline.evaluation.markdown.figure_cell` reads it (key ``x``); ``ran``: whether its report has it."""
     return {"ran": ran, "x": value, "x_ci95": ci, "x_p_value": p}
 
 

@@ -6,7 +6,7 @@ import pytest
 from l2m.errors import ConfigError
 from l2m.pipeline.compare_sampling import CompareConfig, pooled, replicate_dir
 from l2m.pipeline.evaluate import EvalConfig, Evaluation
-from l2m.pipeline.evaluation.report import write_markdown
+from l2m.pipeline.evaluation.markdown import write_markdown
 from l2m.pipeline.evaluation.report import aggregate
 
 CONFIG = EvalConfig(maps="1000-1001", tasks=("navigation", "segmentation"), navigation_agents=("nav", "nav+affordance[a]", "nav+affordance[b]"),

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from l2m.pipeline.evaluate import EvalConfig
 from l2m.pipeline.evaluation import stats
-from l2m.pipeline.evaluation.report import aggregate, write_markdown
+from l2m.pipeline.evaluation.markdown import write_markdown
+from l2m.pipeline.evaluation.report import aggregate
 
 CONFIG = EvalConfig(
     maps="1000-1011",
