@@ -31,7 +31,6 @@ from .encoding import NAVIGABLE, NON_NAVIGABLE, UNKNOWN, depth_from_mm, depth_to
 from .errors import ShardError
 from .manifest import (
     DATA_DIR,
-    REPORT_NAME,
     SCHEMA_VERSION,
     DatasetInfo,
     ShardFile,

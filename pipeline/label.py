@@ -39,13 +39,13 @@ from l2m.datasets.files import TMP_SUFFIX, write_json_atomic
 from l2m.datasets.manifest import (
     DATA_DIR,
     MANIFEST_NAME,
+    REPORT_NAME,
     SCHEMA_VERSION,
     ShardFile,
     sha256_file,
     write_manifest,
 )
 from l2m.datasets.shards import (
-    REPORT_NAME,
     ShardWriter,
     label_quality,
     read_counts,
