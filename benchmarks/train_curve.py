@@ -9,6 +9,14 @@ Trains one run (``l2m.pipeline.train`` with the given epochs); after every epoch
 ground truth (measuring only: the trainer never reads it). Prints one JSON line
 per epoch, then one per rule: the Pearson and Spearman correlation across epochs between the
 rule's score and the ground-truth IoU of the weights it would keep, and which epoch it picks.
+
+    python benchmarks/train_curve.py --test T --compare O1 O2 O3
+
+compares the rules over several finished runs (``--out`` folders of this script, e.g. one per
+``--seed``): each rule's pick in each run is scored on every test map; a map's counts are summed
+over the runs and the rules' pooled IoU compared with the trainer's default rule, map by map
+(95 % bootstrap interval over maps of the difference, and the permutation p-value that swaps
+the two rules' counts per map).
 """
 
 from __future__ import annotations
@@ -22,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from l2m.datasets.shards import open_dataset
 from l2m.datasets.torch_data import ShardDataset
 from l2m.models import model_from_checkpoint, read_checkpoint
-from l2m.pipeline.train import LAST, TrainConfig, train, validate_model
+from l2m.pipeline.evaluation.stats import bootstrap_pooled_interval, seed_of, swap_p_value
+from l2m.pipeline.train import LAST, LOG, TrainConfig, segmentation_counts, train, validate_model
 
 # rule -> (weights it keeps, the history field it reads, +1 if higher is better)
 RULES = {
@@ -37,6 +47,17 @@ RULES = {
     "ema_val_iou": ("ema", "ema_val_iou", +1),
     "ema_last": ("ema", "epoch", +1),
 }
+# A candidate, written down before the runs that test it: at the last epoch, the raw weights or their EMA,
+# whichever has the lower validation hazard loss. Not a per-epoch score, so it has no correlation.
+CANDIDATE = "last_lower_hazard_loss"
+
+
+def picks(rows: list[dict]) -> dict[str, tuple[int, str]]:
+    """rule -> (index into ``rows`` of the epoch it keeps, "raw" or "ema"); a tie keeps the earlier epoch, as the trainer does."""
+    chosen = {rule: (int(np.argmax(sign * np.array([r[field] for r in rows], dtype=float))), weights) for rule, (weights, field, sign) in RULES.items()}
+    last = rows[-1]
+    chosen[CANDIDATE] = (len(rows) - 1, "ema" if last["ema_val_hazard_loss"] < last["val_hazard_loss"] else "raw")
+    return chosen
 
 
 def score_every_epoch(run: Path, snapshots: Path, test: ShardDataset, config: TrainConfig, rows: list[dict], done: threading.Event) -> None:
@@ -72,42 +93,60 @@ def rank(values: np.ndarray) -> np.ndarray:
 
 def summarise(rows: list[dict], out: Path) -> None:
     """Print one line per rule and draw ``out/epoch_curve.png`` from the epochs' rows."""
-    for rule, (weights, field, sign) in RULES.items():
-        score = sign * np.array([r[field] for r in rows], dtype=float)
+    for rule, (pick, weights) in picks(rows).items():
         truth = np.array([r["test_iou_gt" if weights == "raw" else "ema_test_iou_gt"] for r in rows], dtype=float)
-        pick = int(np.argmax(score))
-        print(
-            json.dumps(
-                {
-                    "curve": "rule",
-                    "rule": rule,
-                    "pearson": round(float(np.corrcoef(score, truth)[0, 1]), 3),
-                    "spearman": round(float(np.corrcoef(rank(score), rank(truth))[0, 1]), 3),
-                    "picks_epoch": rows[pick]["epoch"],
-                    "picked_test_iou_gt": round(float(truth[pick]), 4),
-                    "best_test_iou_gt": round(float(truth.max()), 4),
-                }
-            ),
-            flush=True,
-        )
-    # Not a per-epoch score, so no correlation: at the last epoch, keep the raw weights or their EMA,
-    # whichever has the lower validation hazard loss (a candidate rule, written down before the runs that test it).
-    last = rows[-1]
-    kept = "ema" if last["ema_val_hazard_loss"] < last["val_hazard_loss"] else "raw"
-    print(
-        json.dumps(
-            {
-                "curve": "rule",
-                "rule": "last_lower_hazard_loss",
-                "picks_epoch": last["epoch"],
-                "picks_weights": kept,
-                "picked_test_iou_gt": round(float(last["test_iou_gt" if kept == "raw" else "ema_test_iou_gt"]), 4),
-                "best_test_iou_gt": round(float(max(max(r["test_iou_gt"], r["ema_test_iou_gt"]) for r in rows)), 4),
+        line: dict = {"curve": "rule", "rule": rule}
+        if rule in RULES:
+            _, field, sign = RULES[rule]
+            score = sign * np.array([r[field] for r in rows], dtype=float)
+            line |= {
+                "pearson": round(float(np.corrcoef(score, truth)[0, 1]), 3),
+                "spearman": round(float(np.corrcoef(rank(score), rank(truth))[0, 1]), 3),
             }
-        ),
-        flush=True,
-    )
+        line |= {
+            "picks_epoch": rows[pick]["epoch"],
+            "picks_weights": weights,
+            "picked_test_iou_gt": round(float(truth[pick]), 4),
+            "best_test_iou_gt": round(float(truth.max()), 4),
+        }
+        print(json.dumps(line), flush=True)
     plot(rows, out / "epoch_curve.png")
+
+
+def compare(runs: list[Path], test_dir: str, config: TrainConfig) -> None:
+    """One line per rule: its picks over ``runs`` scored on every test map (counts summed over the runs),
+    the pooled IoU, and its difference from the trainer's default rule with interval and p-value."""
+    maps = sorted(open_dataset(test_dir).map_seeds)
+    per_map = {m: ShardDataset(test_dir, maps=[m], shuffle=False, seed=0) for m in maps}
+    counts: dict[str, np.ndarray] = {}  # rule -> (maps, 2): true positives and union of non-navigable vs ground truth
+    for run in runs:
+        rows = [json.loads(line) for line in (run / "run" / LOG).read_text().splitlines()]
+        scored: dict[tuple[int, str], np.ndarray] = {}
+        for rule, (pick, weights) in picks(rows).items():
+            key = (rows[pick]["epoch"], weights)
+            if key not in scored:
+                ckpt = read_checkpoint(run / "snapshots" / f"epoch-{key[0]:03d}.pt")
+                model = model_from_checkpoint(ckpt) if weights == "raw" else ema_model(ckpt)
+                on_maps = (segmentation_counts(model, per_map[m], config, "fp32") for m in maps)
+                scored[key] = np.array([[c.gt_tp, c.gt_tp + c.gt_fp + c.gt_fn] for c in on_maps], dtype=np.float64)
+            counts[rule] = counts.get(rule, 0) + scored[key]
+    default = counts[config.best]
+    seed = seed_of("train_curve.compare")  # one seed: rules that keep the same weights get the same interval
+    for rule, c in counts.items():
+        iou = c[:, 0].sum() / c[:, 1].sum()
+        line = {"curve": "compare", "rule": rule, "runs": len(runs), "maps": len(maps), "test_iou_gt": round(float(iou), 4),
+                "test_iou_gt_ci95": _rounded(bootstrap_pooled_interval(c[:, 0], c[:, 1], seed))}
+        if rule != config.best:
+            line |= {
+                f"minus_{config.best}": round(float(iou - default[:, 0].sum() / default[:, 1].sum()), 4),
+                f"minus_{config.best}_ci95": _rounded(bootstrap_pooled_interval(c[:, 0], c[:, 1], seed, baseline=(default[:, 0], default[:, 1]))),
+                "p_value": round(swap_p_value((c[:, 0], c[:, 1]), (default[:, 0], default[:, 1]), seed), 4),
+            }
+        print(json.dumps(line), flush=True)
+
+
+def _rounded(interval: tuple[float, float] | None) -> list[float] | None:
+    return None if interval is None else [round(v, 4) for v in interval]
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -135,15 +174,24 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", required=True)
-    parser.add_argument("--test", required=True, help="a labelled dataset of test maps (its ground truth scores the epochs)")
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--dataset", help="the labelled dataset to train on")
+    parser.add_argument("--test", help="a labelled dataset of test maps (its ground truth scores the epochs)")
+    parser.add_argument("--out", help="the run's folder (its run/, snapshots/ and epoch_curve.png)")
     parser.add_argument("--epochs", type=int, default=15)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--arch", default="unet-small")
     parser.add_argument("--seed", type=int, default=0, help="the trainer's seed (weights, data order, flips)")
     parser.add_argument("--from-log", type=Path, help="only summarise the epoch lines of an earlier run's output (a run stopped early)")
+    parser.add_argument("--compare", type=Path, nargs="+", metavar="OUT", help="only compare the rules over these finished runs' --out folders")
     args = parser.parse_args()
+    if (args.compare or not args.from_log) and args.test is None:
+        parser.error("training and --compare need --test")
+    if args.compare:
+        torch.set_num_threads(args.threads)
+        compare(args.compare, args.test, TrainConfig(arch=args.arch, threads=args.threads))
+        return
+    if args.out is None or (args.dataset is None and not args.from_log):
+        parser.error("training needs --dataset and --out (--from-log needs --out)")
     out = Path(args.out)
     if args.from_log:
         lines = [json.loads(line) for line in args.from_log.read_text().splitlines() if line.startswith("{")]

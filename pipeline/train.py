@@ -187,6 +187,11 @@ def train_step(model: RGBDNet, optimizer: torch.optim.Optimizer, batch: dict[str
 
 def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str, device: str = "cpu") -> dict[str, Any]:
     """Loss, masked accuracy and IoU on labels, IoU / precision / recall against ground truth."""
+    return segmentation_counts(model, dataset, config, dtype, device).summary()
+
+
+def segmentation_counts(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, dtype: str, device: str = "cpu") -> SegmentationCounts:
+    """The counts behind :func:`validate_model`'s metrics, over every frame of ``dataset``."""
     counts = SegmentationCounts()
     model.eval()
     with torch.inference_mode(), autocast(dtype, device):
@@ -195,7 +200,7 @@ def validate_model(model: RGBDNet, dataset: ShardDataset, config: TrainConfig, d
             logits = model(batch["rgbd"].contiguous(memory_format=torch.channels_last))
             counts.update(logits, batch["label"], batch["weight"], batch["gt"])
     model.train()
-    return counts.summary()
+    return counts
 
 
 def best_score(record: dict[str, Any], rule: str) -> float:
