@@ -144,11 +144,12 @@ def train(
 
     report = run_train(config, dataset, out, quiet=quiet)
     best = report["best"]
+    kept = "ema_" if best["best_weights"] == "ema" else ""  # the metrics of the weights best.pt holds
     typer.echo(
         f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']} on {report['device']}) for {report['epochs']} epochs "
-        f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best epoch {best['epoch']}: "
-        f"val loss {best['val_loss']:.4f}, masked accuracy {best['val_acc']:.3f}, "
-        f"non-navigable IoU vs ground truth {best['val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
+        f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best.pt: epoch {best['epoch']}, "
+        f"{'moving-average' if kept else 'raw'} weights, val loss {best[kept + 'val_loss']:.4f}, "
+        f"non-navigable IoU vs ground truth {best[kept + 'val_iou_gt']:.3f} on {len(report['val_maps'])} held-out maps; "
         f"{report['checkpoint']}; curve {report['curve']}; TensorBoard scalars {report['tensorboard']}"
     )
 

@@ -18,7 +18,7 @@ from l2m.datasets.shards import ShardWriter, shard_name
 from l2m.models import build_model, load_model, masked_bce, read_checkpoint
 from l2m.errors import ConfigError
 from l2m.pipeline.stage import RecipeMismatch, first_difference, recipe_of
-from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, train
+from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, kept_weights, train
 from l2m.pipeline.train_config import BEST_RULES
 from l2m.pipeline.train_log import CURVE
 from l2m.sim.camera import PinholeCamera
@@ -133,11 +133,11 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     assert best.arch == "unet-small"
     kept = read_checkpoint(tmp_path / "run" / "best.pt")
     assert kept["best_rule"] == TrainConfig().best and kept["epoch"] == max(r["epoch"] for r in lines if r["best"])
-    field, holds_ema = BEST_RULES[kept["best_rule"]]
+    field = BEST_RULES[kept["best_rule"]][0]
     if field is not None:
         assert min(r[field] for r in lines) == kept["metrics"][field]
     evaluated = evaluate_checkpoint(tmp_path / "run" / "best.pt", dataset, maps=report["val_maps"])
-    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if holds_ema else "val_loss"], rel=1e-4)
+    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["metrics"]["best_weights"] == "ema" else "val_loss"], rel=1e-4)
     # The normalisation statistics are the training set's, not the defaults.
     assert float(best.input_std[0, 3]) != 1.0
     with pytest.raises(TrainError, match="--resume"):
@@ -310,7 +310,7 @@ def test_two_data_parallel_ranks_train_like_one_process_and_their_checkpoints_lo
     # The weights load in one process and score there what rank 0 measured.
     kept = read_checkpoint(tmp_path / "two" / "best.pt")
     evaluated = evaluate_checkpoint(tmp_path / "two" / "best.pt", dataset, maps=two["val_maps"])
-    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if BEST_RULES[kept["best_rule"]][1] else "val_loss"], rel=1e-4)
+    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["metrics"]["best_weights"] == "ema" else "val_loss"], rel=1e-4)
     assert abs(two["last"]["val_iou_gt"] - one["last"]["val_iou_gt"]) < 0.15  # within the noise of this tiny run
     with pytest.raises(TrainError, match="does not split over 3 ranks"):
         train(TrainConfig(**TINY, threads=1, nproc=3), dataset, tmp_path / "three", quiet=True)
@@ -357,5 +357,21 @@ def test_best_rule_ema_keeps_the_last_epochs_moving_average_and_it_loads_as_a_mo
     averaged = {k.removeprefix("module."): v for k, v in last["ema"].items() if k != "n_averaged"}
     assert state_dicts_equal(best["model"], averaged) and not state_dicts_equal(best["model"], last["model"])
     assert load_model(tmp_path / "run" / "best.pt").arch == "unet-small"
-    with pytest.raises(ConfigError, match="best must be one of last, ema, val_loss"):
+    with pytest.raises(ConfigError, match="best must be one of last, ema, last_lower_hazard_loss, val_loss"):
         TrainConfig(best="lowest")
+
+
+def test_best_rule_last_lower_hazard_loss_keeps_the_last_epochs_raw_or_averaged_weights_by_their_hazard_loss(dataset: Path, tmp_path: Path) -> None:
+    train(TrainConfig(**TINY, best="last_lower_hazard_loss"), dataset, tmp_path / "run", quiet=True)
+    last, best = read_checkpoint(tmp_path / "run" / "last.pt"), read_checkpoint(tmp_path / "run" / "best.pt")
+    record = last["history"][-1]
+    assert best["epoch"] == last["epoch"] == 2 and best["best_rule"] == "last_lower_hazard_loss"
+    lower = "ema" if record["ema_val_hazard_loss"] < record["val_hazard_loss"] else "raw"
+    assert record["best_weights"] == best["metrics"]["best_weights"] == lower
+    averaged = {k.removeprefix("module."): v for k, v in last["ema"].items() if k != "n_averaged"}
+    assert state_dicts_equal(best["model"], averaged if lower == "ema" else last["model"])
+    # Either way the choice follows the two losses: an undefined one (no hazard pixel) loses.
+    assert kept_weights({"val_hazard_loss": 0.2, "ema_val_hazard_loss": 0.1}, "last_lower_hazard_loss") == "ema"
+    assert kept_weights({"val_hazard_loss": 0.1, "ema_val_hazard_loss": 0.2}, "last_lower_hazard_loss") == "raw"
+    assert kept_weights({"val_hazard_loss": 0.1, "ema_val_hazard_loss": None}, "last_lower_hazard_loss") == "raw"
+    assert kept_weights({"val_hazard_loss": None, "ema_val_hazard_loss": 0.3}, "last_lower_hazard_loss") == "ema"
