@@ -172,6 +172,31 @@ def plot(rows: list[dict], path: Path) -> None:
     save_figure(fig, path)
 
 
+def epoch_rows(log: Path) -> list[dict]:
+    """The epoch lines this script printed into ``log``."""
+    lines = (json.loads(line) for line in log.read_text().splitlines() if line.startswith("{"))
+    return [r for r in lines if r["curve"] == "epoch"]
+
+
+def plot_runs(runs: dict[str, list[dict]], path: Path) -> None:
+    """Ground-truth IoU on the test maps per epoch of several runs (e.g. seeds): raw weights and EMA, one colour a run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from l2m.pipeline.views.figures import save_figure
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    for name, rows in runs.items():
+        epochs = [r["epoch"] for r in rows]
+        (line,) = ax.plot(epochs, [r["ema_test_iou_gt"] for r in rows], marker="o", label=f"{name}, EMA weights")
+        ax.plot(epochs, [r["test_iou_gt"] for r in rows], marker=".", linestyle=":", color=line.get_color(), label=f"{name}, weights")
+    ax.set(xlabel="epoch", ylabel="IoU of non-navigable vs ground truth", title="test maps (measuring only)", ylim=(0.5, 1.0))
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    ax.grid(alpha=0.3)
+    save_figure(fig, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", help="the labelled dataset to train on")
@@ -181,7 +206,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--arch", default="unet-small")
     parser.add_argument("--seed", type=int, default=0, help="the trainer's seed (weights, data order, flips)")
-    parser.add_argument("--from-log", type=Path, help="only summarise the epoch lines of an earlier run's output (a run stopped early)")
+    parser.add_argument("--from-log", type=Path, nargs="+", metavar="LOG",
+                        help="only summarise the epoch lines of earlier runs' output (a run stopped early); several: one figure of their curves")
     parser.add_argument("--compare", type=Path, nargs="+", metavar="OUT", help="only compare the rules over these finished runs' --out folders")
     args = parser.parse_args()
     if (args.compare or not args.from_log) and args.test is None:
@@ -193,8 +219,11 @@ def main() -> None:
     if args.out is None or (args.dataset is None and not args.from_log):
         parser.error("training needs --dataset and --out (--from-log needs --out)")
     out = Path(args.out)
+    if args.from_log and len(args.from_log) > 1:
+        plot_runs({log.stem: epoch_rows(log) for log in args.from_log}, out / "epoch_curves.png")
+        return
     if args.from_log:
-        lines = [json.loads(line) for line in args.from_log.read_text().splitlines() if line.startswith("{")]
+        lines = [json.loads(line) for line in args.from_log[0].read_text().splitlines() if line.startswith("{")]
         summarise([r for r in lines if r["curve"] == "epoch"], out)
         return
     run = out / "run"
