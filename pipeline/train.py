@@ -8,9 +8,9 @@ checkpoint. After every epoch:
   the weights' moving average (EMA), config, architecture, input size,
   normalisation statistics, epoch history;
 - ``OUT/best.pt``: the weights the ``best`` rule keeps (``TrainConfig.best``:
-  the last epoch's, their EMA, whichever of those two has the lower validation
-  hazard loss, or the epoch with the lowest of a validation loss); each epoch's
-  record says in ``best_weights`` which of the two the rule keeps;
+  the last epoch's EMA, by default, the last epoch's weights, or the epoch with
+  the lowest of a validation loss); each epoch's record says in ``best_weights``
+  which weights (``raw`` or ``ema``) the rule keeps;
 - ``OUT/train.json``: one JSON line per epoch (rewritten atomically from the
   history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
   Its timings (``samples_per_s``, ``seconds``) are kept out of the checkpoints,
@@ -68,7 +68,7 @@ from torch.utils.data import DataLoader
 
 from .progress import stage_progress
 from .stage import RecipeMismatch, is_done, output_lock, recipe_of
-from .train_config import BEST_RULES, LOWER_HAZARD_LOSS, TrainConfig, TrainError
+from .train_config import BEST_RULES, TrainConfig, TrainError
 from .train_ddp import Ranks, launch, leave_group, join_group, ranks_from_environment
 from .train_log import CURVE, EpochScalars, write_curve_plot
 
@@ -211,15 +211,6 @@ def best_score(record: dict[str, Any], rule: str) -> float:
     if field is None:
         return 0.0
     return math.inf if record[field] is None else float(record[field])
-
-
-def kept_weights(record: dict[str, Any], rule: str) -> str:
-    """"raw" or "ema": the weights ``rule`` keeps in best.pt for an epoch's record (an undefined hazard loss counts as inf)."""
-    weights = BEST_RULES[rule][1]
-    if weights != LOWER_HAZARD_LOSS:
-        return weights
-    raw, ema = (math.inf if record[k] is None else float(record[k]) for k in ("val_hazard_loss", "ema_val_hazard_loss"))
-    return "ema" if ema < raw else "raw"
 
 
 def summed_over_ranks(per_rank: list[tuple[int, float | None]]) -> tuple[int, float | None]:
@@ -463,7 +454,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
             score = best_score(record, config.best)
             improved = score < best_so_far or not history or BEST_RULES[config.best][0] is None  # the first epoch always gives a best.pt
             best_so_far = min(best_so_far, score)
-            history.append({**record, "best": improved, "best_weights": kept_weights(record, config.best)})
+            history.append({**record, "best": improved, "best_weights": BEST_RULES[config.best][1]})
             weights = {**core, "model": model.state_dict(), "epoch": epoch + 1, "metrics": _without_timings(history[-1])}
             if improved:
                 kept = ema.module.state_dict() if history[-1]["best_weights"] == "ema" else weights["model"]

@@ -10,12 +10,10 @@ from l2m.models.spec import ARCHS, DEFAULT_ARCH, DEVICES, DTYPES
 from .stage import execution
 
 # best.pt rule -> (the validation field it minimises, None: every epoch replaces best.pt; the weights it keeps:
-# "raw", "ema" (their moving average) or LOWER_HAZARD_LOSS, whichever of the two has the lower validation hazard loss)
-LOWER_HAZARD_LOSS = "lower_hazard_loss"
+# "raw" or "ema", their moving average)
 BEST_RULES: dict[str, tuple[str | None, str]] = {
     "last": (None, "raw"),
     "ema": (None, "ema"),
-    "last_lower_hazard_loss": (None, LOWER_HAZARD_LOSS),
     "val_loss": ("val_loss", "raw"),
     "val_hazard_loss": ("val_hazard_loss", "raw"),
     "ema_val_loss": ("ema_val_loss", "ema"),
@@ -45,7 +43,7 @@ class TrainConfig:
     seed: int = 0  # weights, data order and flips all derive from it
     val_fraction: float = 0.2  # share of maps (never frames) held out for validation
     hflip: bool = True  # random left-right flips (navigability is mirror-symmetric)
-    best: str = "ema_val_hazard_loss"  # what best.pt keeps: last, ema (last epoch's EMA), last_lower_hazard_loss (last epoch's raw or EMA weights, whichever has the lower val hazard loss), or the epoch of lowest val_loss, val_hazard_loss, ema_val_loss, ema_val_hazard_loss (design §7.2)
+    best: str = "ema"  # what best.pt keeps: ema (the last epoch's moving average), last, or the epoch of lowest val_loss, val_hazard_loss, ema_val_loss, ema_val_hazard_loss (design §7.2)
     ema_horizon: float = 0.25  # horizon 1 / (1 - decay) of the weights' moving average, as a share of the run's optimiser steps
     dtype: str = "auto"  # "auto" = bf16 autocast where the device has native bf16 (CUDA, a recent CPU), else fp32
     # Shards are decoded in this process at workers=1 (on 2 cores a decoding process costs

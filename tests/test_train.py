@@ -18,7 +18,7 @@ from l2m.datasets.shards import ShardWriter, shard_name
 from l2m.models import build_model, load_model, masked_bce, read_checkpoint
 from l2m.errors import ConfigError
 from l2m.pipeline.stage import RecipeMismatch, first_difference, recipe_of
-from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, kept_weights, train
+from l2m.pipeline.train import TrainConfig, TrainError, evaluate_checkpoint, train
 from l2m.pipeline.train_config import BEST_RULES
 from l2m.pipeline.train_log import CURVE
 from l2m.sim.camera import PinholeCamera
@@ -357,21 +357,5 @@ def test_best_rule_ema_keeps_the_last_epochs_moving_average_and_it_loads_as_a_mo
     averaged = {k.removeprefix("module."): v for k, v in last["ema"].items() if k != "n_averaged"}
     assert state_dicts_equal(best["model"], averaged) and not state_dicts_equal(best["model"], last["model"])
     assert load_model(tmp_path / "run" / "best.pt").arch == "unet-small"
-    with pytest.raises(ConfigError, match="best must be one of last, ema, last_lower_hazard_loss, val_loss"):
+    with pytest.raises(ConfigError, match="best must be one of last, ema, val_loss"):
         TrainConfig(best="lowest")
-
-
-def test_best_rule_last_lower_hazard_loss_keeps_the_last_epochs_raw_or_averaged_weights_by_their_hazard_loss(dataset: Path, tmp_path: Path) -> None:
-    train(TrainConfig(**TINY, best="last_lower_hazard_loss"), dataset, tmp_path / "run", quiet=True)
-    last, best = read_checkpoint(tmp_path / "run" / "last.pt"), read_checkpoint(tmp_path / "run" / "best.pt")
-    record = last["history"][-1]
-    assert best["epoch"] == last["epoch"] == 2 and best["best_rule"] == "last_lower_hazard_loss"
-    lower = "ema" if record["ema_val_hazard_loss"] < record["val_hazard_loss"] else "raw"
-    assert record["best_weights"] == best["metrics"]["best_weights"] == lower
-    averaged = {k.removeprefix("module."): v for k, v in last["ema"].items() if k != "n_averaged"}
-    assert state_dicts_equal(best["model"], averaged if lower == "ema" else last["model"])
-    # Either way the choice follows the two losses: an undefined one (no hazard pixel) loses.
-    assert kept_weights({"val_hazard_loss": 0.2, "ema_val_hazard_loss": 0.1}, "last_lower_hazard_loss") == "ema"
-    assert kept_weights({"val_hazard_loss": 0.1, "ema_val_hazard_loss": 0.2}, "last_lower_hazard_loss") == "raw"
-    assert kept_weights({"val_hazard_loss": 0.1, "ema_val_hazard_loss": None}, "last_lower_hazard_loss") == "raw"
-    assert kept_weights({"val_hazard_loss": None, "ema_val_hazard_loss": 0.3}, "last_lower_hazard_loss") == "ema"
