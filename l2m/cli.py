@@ -144,7 +144,7 @@ def train(
 
     report = run_train(config, dataset, out, quiet=quiet)
     best = report["best"]
-    kept = "ema_" if best["best_weights"] == "ema" else ""  # the metrics of the weights best.pt holds
+    kept = "ema_" if report["best_weights"] == "ema" else ""  # the metrics of the weights best.pt holds
     typer.echo(
         f"trained {report['arch']} ({report['parameters']:,} parameters, {report['dtype']} on {report['device']}) for {report['epochs']} epochs "
         f"on {report['train_frames']} frames of {len(report['train_maps'])} maps; best.pt: epoch {best['epoch']}, "

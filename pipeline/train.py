@@ -9,8 +9,8 @@ checkpoint. After every epoch:
   normalisation statistics, epoch history;
 - ``OUT/best.pt``: the weights the ``best`` rule keeps (``TrainConfig.best``:
   the last epoch's EMA, by default, the last epoch's weights, or the epoch with
-  the lowest of a validation loss); each epoch's record says in ``best_weights``
-  which weights (``raw`` or ``ema``) the rule keeps;
+  the lowest of a validation loss); it says which weights it holds in
+  ``best_weights`` (``raw`` or ``ema``), and so does the returned report;
 - ``OUT/train.json``: one JSON line per epoch (rewritten atomically from the
   history kept in ``last.pt``, so a kill never leaves a line twice or a gap).
   Its timings (``samples_per_s``, ``seconds``) are kept out of the checkpoints,
@@ -386,6 +386,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
     flips = torch.Generator().manual_seed(config.seed + ranks.rank)
     history: list[dict[str, Any]] = []
     best_so_far = math.inf
+    best_weights = BEST_RULES[config.best][1]  # "raw" or "ema": what best.pt holds
     start_epoch = 0
     if ckpt is not None:
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -454,11 +455,11 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
             score = best_score(record, config.best)
             improved = score < best_so_far or not history or BEST_RULES[config.best][0] is None  # the first epoch always gives a best.pt
             best_so_far = min(best_so_far, score)
-            history.append({**record, "best": improved, "best_weights": BEST_RULES[config.best][1]})
+            history.append({**record, "best": improved})
             weights = {**core, "model": model.state_dict(), "epoch": epoch + 1, "metrics": _without_timings(history[-1])}
             if improved:
-                kept = ema.module.state_dict() if history[-1]["best_weights"] == "ema" else weights["model"]
-                save_checkpoint(best_path, {**weights, "model": kept, "best_rule": config.best})
+                kept = ema.module.state_dict() if best_weights == "ema" else weights["model"]
+                save_checkpoint(best_path, {**weights, "model": kept, "best_rule": config.best, "best_weights": best_weights})
             save_checkpoint(
                 last_path,
                 {
@@ -491,6 +492,7 @@ def _train(config: TrainConfig, dataset_dir: Path, out: Path, quiet: bool, ranks
         "epochs": len(history),
         "best_epoch": None if best is None else best["epoch"],
         "best": best,
+        "best_weights": best_weights,
         "last": history[-1] if history else None,
         "checkpoint": str(best_path),
         "curve": str(out / CURVE),

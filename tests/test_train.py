@@ -137,7 +137,7 @@ def test_train_writes_checkpoints_and_one_log_line_per_epoch(dataset: Path, tmp_
     if field is not None:
         assert min(r[field] for r in lines) == kept["metrics"][field]
     evaluated = evaluate_checkpoint(tmp_path / "run" / "best.pt", dataset, maps=report["val_maps"])
-    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["metrics"]["best_weights"] == "ema" else "val_loss"], rel=1e-4)
+    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["best_weights"] == "ema" else "val_loss"], rel=1e-4)
     # The normalisation statistics are the training set's, not the defaults.
     assert float(best.input_std[0, 3]) != 1.0
     with pytest.raises(TrainError, match="--resume"):
@@ -310,7 +310,7 @@ def test_two_data_parallel_ranks_train_like_one_process_and_their_checkpoints_lo
     # The weights load in one process and score there what rank 0 measured.
     kept = read_checkpoint(tmp_path / "two" / "best.pt")
     evaluated = evaluate_checkpoint(tmp_path / "two" / "best.pt", dataset, maps=two["val_maps"])
-    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["metrics"]["best_weights"] == "ema" else "val_loss"], rel=1e-4)
+    assert evaluated["loss"] == pytest.approx(kept["metrics"]["ema_val_loss" if kept["best_weights"] == "ema" else "val_loss"], rel=1e-4)
     assert abs(two["last"]["val_iou_gt"] - one["last"]["val_iou_gt"]) < 0.15  # within the noise of this tiny run
     with pytest.raises(TrainError, match="does not split over 3 ranks"):
         train(TrainConfig(**TINY, threads=1, nproc=3), dataset, tmp_path / "three", quiet=True)
