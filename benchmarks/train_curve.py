@@ -45,7 +45,7 @@ RULES = {
     "ema_val_loss": ("ema", "ema_val_loss", -1),
     "ema_val_hazard_loss": ("ema", "ema_val_hazard_loss", -1),
     "ema_val_iou": ("ema", "ema_val_iou", +1),
-    "ema_last": ("ema", "epoch", +1),
+    "ema": ("ema", "epoch", +1),  # the last epoch's EMA, as the trainer names it
 }
 # A candidate, written down before the runs that test it: at the last epoch, the raw weights or their EMA,
 # whichever has the lower validation hazard loss. Not a per-epoch score, so it has no correlation.
