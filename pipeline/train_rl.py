@@ -8,8 +8,9 @@ process); the policy takes one batch of ``n_envs`` observations per vector step
 and it and its updates run here on one torch thread (two threads on two shared
 cores oversubscribe). The run directory holds:
 
-- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow, ``n_workers`` change);
-- ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically;
+- ``rl_config.json``: the recipe; ``--resume`` refuses a different one (``steps`` may grow, ``n_workers`` and ``keep_checkpoints`` change);
+- ``checkpoints/ppo_<N>_steps.zip``: every ``checkpoint_every`` env steps, written atomically; the newest
+  ``keep_checkpoints`` stay (a 2M-step run would otherwise keep 200 files of 5.8 MB);
 - ``tb/PPO_1/``: SB3's TensorBoard logs (``rollout/ep_rew_mean`` is the training curve);
 - ``ppo.zip``: the final policy, the file ``evaluate --rl-model`` takes;
 - ``train_rl.json``: samples (env steps), wall time, env steps/s, the mean return of the last episodes,
@@ -42,7 +43,7 @@ CONFIG, REPORT, FINAL, CHECKPOINTS, CURVE, TENSORBOARD = "rl_config.json", "trai
 CURVE_TAG = "rollout/ep_rew_mean"  # SB3's mean return of the last RETURN_WINDOW episodes, logged every rollout
 CHECKPOINT_NAME = re.compile(r"^ppo_(\d+)_steps\.zip$")
 RETURN_WINDOW = 100  # episodes in the reported mean return (SB3's ep_info_buffer)
-FREE_ON_RESUME = {"steps": None, "n_workers": None}  # recipe fields a resume may change
+FREE_ON_RESUME = {"steps": None, "n_workers": None, "keep_checkpoints": None}  # recipe fields a resume may change
 
 
 def _make_env(config: RLEnvConfig):
@@ -106,12 +107,16 @@ def train_rl(config: RLTrainConfig, out: str | Path, *, resume: bool = False, qu
     venv = VecMonitor(WorkerVecEnv(env_fns, workers) if workers else DummyVecEnv(env_fns))
 
     class AtomicCheckpoint(CheckpointCallback):
-        """SB3's checkpoint schedule and names, written under a temporary name and renamed (crash-safe)."""
+        """SB3's checkpoint schedule and names, written under a temporary name and renamed (crash-safe);
+        then the oldest beyond ``keep_checkpoints`` are deleted (the new one is complete before any goes)."""
 
         def _on_step(self) -> bool:
             if self.n_calls % self.save_freq == 0:
                 with atomic_path(self._checkpoint_path(extension="zip")) as tmp:
                     self.model.save(tmp)
+                if config.keep_checkpoints:
+                    for _, old in _checkpoints(out)[: -config.keep_checkpoints]:
+                        old.unlink(missing_ok=True)
             return True
 
     class Progress(BaseCallback):

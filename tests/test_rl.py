@@ -175,8 +175,10 @@ def test_ppo_trains_saves_resumes_and_is_evaluated(tmp_path):
         train_rl(config, out, quiet=True)
     with pytest.raises(RecipeMismatch, match="recorded with seed 0, this run has 1"):
         train_rl(dataclasses.replace(config, steps=128, seed=1), out, resume=True, quiet=True)
-    second = train_rl(dataclasses.replace(config, steps=128), out, resume=True, quiet=True)
+    second = train_rl(dataclasses.replace(config, steps=128, keep_checkpoints=3), out, resume=True, quiet=True)
     assert second["samples"] == 128 and second["resumed_from"] == 64 and second["samples_this_run"] == 64
+    # keep_checkpoints may change on resume; the oldest beyond it go, the newest (the resume point) stays
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["ppo_128_steps.zip", "ppo_64_steps.zip", "ppo_96_steps.zip"]
     recorded = json.loads((out / "train_rl.json").read_text())
     assert recorded["samples"] == 128 and recorded["curve"] == training_curve(out / "tb")
     runs = list((out / "tb").iterdir())

@@ -139,6 +139,7 @@ class RLTrainConfig(RLEnvConfig):
     ent_coef: float = 0.01  # entropy bonus weight
     vf_coef: float = 0.5  # value loss weight
     checkpoint_every: int = 10_000  # env steps between checkpoints
+    keep_checkpoints: int = 5  # newest checkpoints kept, older ones deleted (0: keep all; 5.8 MB each); not part of the run
     seed: int = 0  # seed of the policy's weights, the environments and the action sampling
 
     def __post_init__(self) -> None:
@@ -150,8 +151,9 @@ class RLTrainConfig(RLEnvConfig):
         for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every"):
             if getattr(self, name) < 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.n_workers < 0:
-            problems.append(f"n_workers must be >= 0, got {self.n_workers}")
+        for name in ("n_workers", "keep_checkpoints"):
+            if getattr(self, name) < 0:
+                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.batch_size > self.n_steps * self.n_envs:
             problems.append(f"batch_size {self.batch_size} exceeds a rollout of n_steps x n_envs = {self.n_steps * self.n_envs}")
         if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
