@@ -46,6 +46,7 @@ from .collect import CollectConfig
 from .compare_sampling import PAPER_BUDGET, CompareConfig, compare_sampling
 from .demo import build_model
 from .evaluate import EvalConfig, Evaluation, run_evaluation
+from .evaluation.human import human_results
 from .evaluation.markdown import figure_cell
 from .evaluation.report import paired_ratio
 from .labels.backproject import LabelConfig
@@ -139,6 +140,7 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Fal
         message = mismatch_message(recipe_path, json.loads(recipe_path.read_text()).get("config"), recipe["config"])
         if message is not None:
             raise ReproduceError(message.replace("use --overwrite or another --out", "use another --out"))
+    check_inputs(config)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(recipe_path, recipe)  # claims the folder for this recipe before any stage writes
 
@@ -161,6 +163,17 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Fal
         tmp.write_text(text)
     say(f"paper: {out / PAPER_NAME}")
     return text
+
+
+def check_inputs(config: ReproduceConfig) -> None:
+    """Read the PPO models and the human folder before any stage runs: the protocol reads them only after
+    collect, label and train, an hour in at scale 0.2, and a wrong path would stop the run there."""
+    if config.rl_models:
+        from .rl.agent import with_rl_agents
+
+        with_rl_agents(config.eval_config, list(config.rl_models))
+    if config.human:
+        human_results(config.eval_config, config.human)
 
 
 def compare_report(out: Path, config: ReproduceConfig) -> Path:

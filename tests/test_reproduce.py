@@ -15,7 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from l2m.errors import ConfigError
+from l2m.errors import ConfigError, L2MError
 from l2m.pipeline.compare_sampling import CompareConfig
 from l2m.pipeline.evaluate import EvalConfig, Evaluation
 from l2m.pipeline.reproduce import ReproduceConfig, reading, reproduce, versus
@@ -147,3 +147,12 @@ def test_a_bad_scale_is_refused_in_the_config():
     for scale in (2.0, 0.00001):  # above the paper's sizes; under 5 frames of budget
         with pytest.raises(ConfigError, match="scale"):
             ReproduceConfig(scale=scale)
+
+
+def test_a_missing_ppo_model_or_human_folder_is_refused_before_any_stage_writes(tmp_path):
+    out = tmp_path / "repro"
+    with pytest.raises(L2MError, match=r"nowhere\.zip: no such PPO model"):
+        reproduce(replace(TINY, rl_models=(str(tmp_path / "nowhere.zip"),)), out, quiet=True)
+    with pytest.raises(L2MError, match="no episodes/ folder"):
+        reproduce(replace(TINY, human=str(tmp_path / "no-play")), out, quiet=True)
+    assert not out.exists()
