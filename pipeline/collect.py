@@ -62,7 +62,7 @@ class CollectConfig:
     """What to collect. What shapes a log's bytes is recorded in its metadata (:attr:`CollectUnit.recipe`)."""
 
     maps: str = "train"  # map seeds: "train" (0-59), "test" (1000-1014), "A-B" or "A,B,C"
-    walks_per_map: int = 20  # walks on each map (a walk is ~17 frames at the default WalkConfig)
+    walks_per_map: int = 20  # walks on each map (a walk is ~19 frames at the default WalkConfig)
     walks_per_file: int = 20  # walks per work unit, i.e. per MCAP file
     resolution: str = "96x72"  # camera image WxH [px]
     seed: int = 0  # base seed: starts, goals and sensor noise derive from (seed, map, walk)

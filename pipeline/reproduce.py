@@ -8,7 +8,7 @@ Stages, each a sub-folder of ``DIR`` and each resuming as it does on its own
 - ``logs/``, ``dataset/``, ``model/``: collect random walks on the train maps,
   label them, train the main model (:func:`l2m.pipeline.demo.build_model`, the
   chain the demo runs). Its frames are about ``scale`` x 100k, the paper's
-  navigability model (walks per map = the frames asked over ~17 frames a walk;
+  navigability model (walks per map = the frames asked over ~19 frames a walk;
   the frames it got are in paper.md).
 - ``eval/``: the full protocol on the main model (:mod:`l2m.pipeline.evaluate`):
   exploration and navigation, every affordance agent with its geometric twin and
@@ -54,7 +54,7 @@ from .stage import execution, locks_output, mismatch_message, recipe_of
 from .train_config import TrainConfig
 
 RECIPE_NAME, PAPER_NAME = "reproduce.json", "paper.md"
-FRAMES_PER_WALK = 17  # a random walk's mean frames at the default WalkConfig (CollectConfig.walks_per_map's comment)
+FRAMES_PER_WALK = 19  # a random walk's mean frames at the default WalkConfig: 23,184 frames in 1,200 walks on the 60 train maps (19.3)
 
 
 class ReproduceError(L2MError):
