@@ -294,3 +294,22 @@ def test_an_agent_step_is_perceive_predict_decide():
             obs, feedback, state["info"] = env.step(action)
         actions.append(taken)
     assert actions[0] == actions[1] and len(set(actions[0])) > 1
+
+
+def test_coverage_plot_titles_each_split_with_its_own_runs_and_maps(tmp_path, monkeypatch):
+    """The two panels share one legend: the counts behind each panel's means must be the panel's own."""
+    from l2m.pipeline.evaluation import plots
+
+    figures = []
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path: figures.append(fig) or path)
+    curve = {"steps": [0, 10], "mean": [1.0, 2.0], "ci95_low": [0.5, 1.5], "ci95_high": [1.5, 2.5]}
+    row = lambda runs, maps: {"runs": runs, "maps": maps, "curve": curve}  # noqa: E731
+    report = {"exploration": {"all": {}, "dense": {"frontier": row(40, 8), "ppo": row(40, 8)},
+                              "sparse": {"frontier": row(35, 7), "ppo": row(30, 6)}},
+              "navigation": {}}
+    plots.write_plots(report, tmp_path)
+    dense, sparse = figures[0].axes[:2]
+    assert dense.get_title() == "hazard-dense test maps (8 maps, 40 runs per agent)"
+    assert sparse.get_title() == "hazard-sparse test maps (7 maps, 35 runs per agent)"
+    assert [line.get_label() for line in dense.get_lines()] == ["frontier", "ppo"]
+    assert [line.get_label() for line in sparse.get_lines()] == ["frontier", "ppo (sparse: 30 runs on 6 maps)"]

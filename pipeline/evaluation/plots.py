@@ -29,11 +29,15 @@ def write_plots(report: dict[str, Any], out_dir: Path) -> list[Path]:
     if exploration:
         fig, axes = plt.subplots(1, len(exploration), figsize=(5.5 * len(exploration) + 2.5, 4.2), squeeze=False, sharey=True)
         for ax, (split, agents) in zip(axes[0], sorted(exploration.items())):
+            # The panels share one legend, so the runs and maps behind a split's means go in its title
+            # (the legend's labels would be the last panel's); an agent with fewer runs says so in its label.
+            runs, maps = max(row["runs"] for row in agents.values()), max(row["maps"] for row in agents.values())
             for agent, row in agents.items():
                 c = row["curve"]
-                (line,) = ax.plot(c["steps"], c["mean"], label=f"{agent} (mean of {row['runs']} runs on {row['maps']} maps)")
+                short = "" if (row["runs"], row["maps"]) == (runs, maps) else f" ({split}: {row['runs']} runs on {row['maps']} maps)"
+                (line,) = ax.plot(c["steps"], c["mean"], label=agent + short)
                 ax.fill_between(c["steps"], c["ci95_low"], c["ci95_high"], alpha=0.25, color=line.get_color())
-            ax.set(title=f"hazard-{split} test maps", xlabel=f"step ({STEP_S:g} s each)")
+            ax.set(title=f"hazard-{split} test maps ({maps} maps, {runs} runs per agent)", xlabel=f"step ({STEP_S:g} s each)")
             ax.grid(alpha=0.3)
         axes[0][0].set_ylabel("explored area [m²]")
         _legend_outside(axes[0][-1], Patch(color="grey", alpha=0.25, label="95 % bootstrap interval over maps"))
