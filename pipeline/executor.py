@@ -17,8 +17,11 @@ only what failed.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -33,7 +36,8 @@ U = TypeVar("U")
 R = TypeVar("R")
 
 RETRIES = 2  # extra attempts of a failing unit: a crashed worker or a full disk may pass, a bug fails them all
-PARENT_POLL_S = 0.2  # how soon a worker notices that the process that started it is gone
+PARENT_POLL_S = 0.2  # how soon a worker notices that the process that started it is gone (where there is no PR_SET_PDEATHSIG)
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal this process gets when its parent ends (linux/prctl.h)
 RAY_MODES = ("local", "auto")  # start a one-machine Ray instance here / join the running cluster
 
 
@@ -52,13 +56,25 @@ def ray_address_problem(address: str | None) -> str | None:
 
 
 def exit_with_parent(parent_pid: int) -> None:
-    """Exit this process as soon as ``parent_pid`` is no longer its parent (a worker initializer; a training rank).
+    """End this process as soon as ``parent_pid`` is no longer its parent (a worker initializer; a training rank).
 
     A parent killed with SIGKILL cannot stop its workers, and an orphan would go
     on writing its unit's temporary file, the very file a resumed run writes
-    next. Polling the parent's pid works on every POSIX system (Linux's
-    PR_SET_PDEATHSIG does not exist on macOS).
+    next. On Linux the kernel kills this process when its parent ends
+    (``PR_SET_PDEATHSIG``): a watcher thread needs the GIL and a time slice,
+    and a busy, niced process waited seconds for them. The signal comes when
+    the parent's *thread* that started this process ends; every pool and rank
+    here is started by the thread that runs its stage and waits for it. Other
+    systems (macOS has no such call) poll the parent's pid every
+    ``PARENT_POLL_S``.
     """
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+        if os.getppid() != parent_pid:  # the parent ended before the call
+            os._exit(1)
+        return
 
     def watch() -> None:
         while os.getppid() == parent_pid:

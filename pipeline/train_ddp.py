@@ -106,8 +106,8 @@ def leave_group(ranks: Ranks) -> None:
 
 def _rank_main(train: Callable[..., dict[str, Any]], config: Any, dataset_dir: str, out: str, quiet: bool, launcher_pid: int) -> dict[str, Any]:
     """One rank of :func:`launch` (a module-level function: the launcher pickles it into a fresh process).
-    A one-line ``L2MError`` comes back as a value, so the parent can raise it as such. The rank ends within
-    ``PARENT_POLL_S`` of its launcher's death: the launcher holds OUT's lock for it, and a resume may take
+    A one-line ``L2MError`` comes back as a value, so the parent can raise it as such. The rank ends with its
+    launcher (:func:`~l2m.pipeline.executor.exit_with_parent`): the launcher holds OUT's lock for it, and a resume may take
     that lock as soon as the launcher is gone."""
     exit_with_parent(launcher_pid)
     try:

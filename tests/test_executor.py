@@ -99,3 +99,25 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path):
     while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(alive(pid) for pid in workers), "a worker outlived its killed parent"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir() or not sys.platform.startswith("linux"), reason="finds the child through /proc")
+@pytest.mark.parametrize("platform", ["linux", "darwin"])  # the kernel's parent-death signal, and the pid poll of other systems
+def test_a_process_that_called_exit_with_parent_ends_with_its_parent(tmp_path, platform):
+    child = (f"import os, sys, time\nsys.platform = {platform!r}\nfrom l2m.pipeline.executor import exit_with_parent\n"
+             "exit_with_parent(int(sys.argv[1]))\ntime.sleep(30)\n")  # the parent's pid as it was, should the parent be gone by then
+    script = f"import os, subprocess, sys, time\nsubprocess.Popen([sys.executable, '-c', {child!r}, str(os.getpid())])\ntime.sleep(60)\n"
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    children: list[str] = []
+    while not children and time.monotonic() < deadline:
+        children = Path(f"/proc/{parent.pid}/task/{parent.pid}/children").read_text().split()
+        time.sleep(0.05)
+    assert children, "the parent did not start its child"
+    time.sleep(2.0)  # the child has imported l2m and is inside its 30 s sleep
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 5
+    while alive(children[0]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive(children[0]), "the child outlived its killed parent"

@@ -336,7 +336,7 @@ def test_kill_9_of_the_nproc_2_launcher_then_resume_equals_an_uninterrupted_two_
     killed.wait()
     assert killed.returncode == -signal.SIGKILL, "the run finished before it could be killed"
     assert len(ranks) >= 2  # the two ranks (and multiprocessing's resource tracker)
-    gone_by = time.monotonic() + 2.0  # ten times PARENT_POLL_S: the ranks watch their launcher's pid
+    gone_by = time.monotonic() + 2.0  # the kernel kills them with the launcher (elsewhere: ten times PARENT_POLL_S)
     while any(alive(pid) for pid in ranks) and time.monotonic() < gone_by:
         time.sleep(0.05)
     assert not any(alive(pid) for pid in ranks), "ranks outlived their launcher"
