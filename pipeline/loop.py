@@ -25,7 +25,7 @@ Frame budget: the round's collect units (one map, ``walks_per_file`` walks) are
 taken in a fixed order, the first block of every map, then the second block of
 every map, and so on; the round is the shortest prefix of that order whose
 frames reach the budget and that walks at least two maps (training holds out
-whole maps for validation). Units are run ``workers`` at a time and any beyond the
+whole maps for validation). Units run in blocks sized to the frames still missing (:func:`block_size`) and any beyond the
 prefix are deleted, so the round's logs do not depend on the worker count or on
 where a run was killed. Walk seeds are ``seed + K`` (each round walks from new
 starts). Resuming reuses collect's, label's and train's own resume: finished
@@ -62,6 +62,7 @@ from .train_config import TrainConfig
 from .views.loop_plot import write_loop_plot
 
 LOOP_NAME, ROUND_NAME = "loop.json", "round.json"
+BLOCK_ROUNDS = 32  # a collect block is at most this many units per worker
 
 
 class LoopError(L2MError):
@@ -151,7 +152,8 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task(f"round {k}: collect frames", total=budget, rate="")
         while short():
-            block, i = units[i : i + config.workers], i + config.workers
+            block, i = units[i : i + block_size(config.workers, budget - frames, frames / len(kept) if kept else 0.0)], i
+            i += len(block)
             with run_stage(collect_unit, block, out_dir=logs, stored=finished_counts, workers=config.workers) as done:
                 if done.failed:
                     raise LoopError(failure_line([(u.path, f.error) for u, f in done.failed], len(block), "logs"))
@@ -166,6 +168,16 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
         if path.name not in names and (path.suffix == ".mcap" or path.name.endswith(TMP_SUFFIX)):
             path.unlink()
     return kept
+
+
+def block_size(workers: int, missing: float, frames_per_unit: float) -> int:
+    """How many units to run next: enough for the ``missing`` frames at the mean so far, in whole rounds of
+    ``workers``, at most ``BLOCK_ROUNDS`` of them (the progress bar moves once a block). Each block starts a
+    pool (~1 s), so running ``workers`` units at a time cost a 20k-frame round 9 minutes; the first block,
+    with no mean yet, is one round."""
+    if missing <= 0 or frames_per_unit <= 0:
+        return workers
+    return workers * min(BLOCK_ROUNDS, max(1, math.ceil(missing / frames_per_unit / workers)))
 
 
 def walk_outcomes(log: Path) -> dict[str, int]:

@@ -92,3 +92,18 @@ def test_the_comparison_builds_the_papers_four_budgets_and_random_at_40_percent(
         assert other.seed == active.seed and other.maps == active.maps and other.train == active.train
     with pytest.raises(ConfigError, match="scale"):
         CompareConfig(scale=0.0)
+
+
+def test_a_rounds_logs_do_not_depend_on_the_worker_count_or_the_block_sizes(tmp_path):
+    """Blocks grow to the frames still missing: the kept prefix, and its bytes, must not depend on them."""
+    from l2m.pipeline.loop import block_size, collect_budget
+
+    assert block_size(2, 1000.0, 0.0) == 2 and block_size(2, 95.0, 19.0) == 6 and block_size(2, 1e9, 19.0) == 64
+    assert block_size(3, 0.0, 19.0) == 3  # budget met, but a second map still missing
+    logs = {}
+    for workers in (1, 2):
+        config = LoopConfig(frames_per_round=120, seed_frames=120, maps="0-2", resolution="64x48", walks_per_file=1, workers=workers)
+        kept = collect_budget(config, tmp_path / f"w{workers}", 0, quiet=True)
+        assert sum(c["frames"] for _, c in kept) >= 120 > sum(c["frames"] for _, c in kept[:-1])
+        logs[workers] = {p.name: p.read_bytes() for p in (tmp_path / f"w{workers}" / "round-0" / "logs").glob("*.mcap")}
+    assert logs[1] == logs[2] and len(logs[1]) == len(kept)
