@@ -25,9 +25,9 @@ Frame budget: the round's collect units (one map, ``walks_per_file`` walks) are
 taken in a fixed order, the first block of every map, then the second block of
 every map, and so on; the round is the shortest prefix of that order whose
 frames reach the budget and that walks at least two maps (training holds out
-whole maps for validation). Units run in blocks sized to the frames still missing (:func:`block_size`) and any beyond the
-prefix are deleted, so the round's logs do not depend on the worker count or on
-where a run was killed. Walk seeds are ``seed + K`` (each round walks from new
+whole maps for validation). Units run in blocks sized to the frames still missing
+(:func:`block_size`) and any beyond the prefix are deleted, so the round's logs do
+not depend on the worker count, the block sizes or where a run was killed. Walk seeds are ``seed + K`` (each round walks from new
 starts). Resuming reuses collect's, label's and train's own resume: finished
 logs and shards are skipped, training continues from ``last.pt``, and a
 finished round (``round.json`` with this recipe) is skipped whole.
@@ -152,7 +152,7 @@ def collect_budget(config: LoopConfig, out: Path, k: int, quiet: bool) -> list[t
     with stage_progress(quiet=quiet) as progress:
         task = progress.add_task(f"round {k}: collect frames", total=budget, rate="")
         while short():
-            block, i = units[i : i + block_size(config.workers, budget - frames, frames / len(kept) if kept else 0.0)], i
+            block = units[i : i + block_size(config.workers, budget - frames, frames / len(kept) if kept else 0.0)]
             i += len(block)
             with run_stage(collect_unit, block, out_dir=logs, stored=finished_counts, workers=config.workers) as done:
                 if done.failed:
