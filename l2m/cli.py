@@ -187,6 +187,22 @@ def compare_sampling(
     typer.echo(f"wrote {where / 'report.md'} ({config.budget} frames budget, {config.replicates} replicate(s))")
 
 
+@app.command("pool-sampling")
+def pool_sampling(
+    dirs: list[Path] = typer.Argument(..., metavar="DIR", help="finished compare-sampling --out folders, one replicate each (results only will do: eval/report.json, eval/episodes/, the loops' loop.json)"),
+    out: Path = typer.Option(..., "--out", help="directory: the pooled report.json, report.md and plots"),
+) -> None:
+    """Pool compare-sampling replicates run apart (other machines, other sessions) into one report, as --replicates does in one run.
+
+    Replicate r of `compare-sampling --replicates R` is `compare-sampling --seed r --train-seed r` on its own; each
+    folder must be one replicate of one comparison (the same options but the seeds, the same code).
+    """
+    from l2m.pipeline.compare_sampling import pool_replicates
+
+    pool_replicates(dirs, out)
+    typer.echo(f"wrote {out / 'report.md'} ({len(dirs)} replicates)")
+
+
 MODEL_HELP = "; or NAME=CKPT, repeated: several models side by side, the first is the headline's"
 
 

@@ -35,19 +35,25 @@ leave out, is in view.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from l2m.errors import invalid
+from l2m.errors import L2MError, invalid
 
-from .evaluate import EvalConfig, Evaluation, run_evaluation, write_report
+from .evaluate import EvalConfig, Evaluation, read_evaluation, run_evaluation, write_report
 from .evaluation.protocol import uses_model
-from .loop import LoopConfig, checkpoint, loop
-from .stage import execution, locks_output, selection
+from .loop import LOOP_NAME, LoopConfig, checkpoint, loop
+from .stage import execution, first_difference, locks_output, selection
 from .train_config import TrainConfig
 
 PAPER_BUDGET = 100_000  # frames of the paper's comparison
 ROUNDS = 4  # active rounds after the seed round: 20 % + 4 x 20 %
+LOOP_NAMES = ("active", "random", "random-40")  # one comparison's loops, by folder (CompareConfig.loops)
+
+
+class CompareError(L2MError):
+    """Folders that cannot be pooled into one comparison."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +107,7 @@ def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool 
     returns the last report written (with ``loops``: every replicate's loop.json, by loop name)."""
     out = Path(out_dir)
     eval_config = replace(config.eval, resolution=config.resolution, workers=config.workers)
-    evaluations, reports, loops = [], [], []
+    evaluations, loops = [], []
     for r in range(config.replicates):
         where = replicate_dir(out, r)
         loops.append({name: loop(cfg, where / name, quiet=quiet) for name, cfg in config.loops(r).items()})
@@ -113,12 +119,83 @@ def compare_sampling(config: CompareConfig, out_dir: str | Path, *, quiet: bool 
             "active-100": str(checkpoint(where / "active", ROUNDS)),
         }
         evaluations.append(run_evaluation(eval_config, models, where / "eval", quiet=quiet))
-        reports.append(evaluations[-1].report)
     if config.replicates == 1:
-        return reports[0] | {"loops": loops}
-    summary = [replicate_summary(r, config.seed + r, report, loops[r]) for r, report in enumerate(reports)]
-    report = write_report(pooled(evaluations), out / "pooled", extra={"replicates": summary})
-    return report | {"loops": loops}
+        return evaluations[0].report | {"loops": loops}
+    return write_pooled(evaluations, loops, out / "pooled") | {"loops": loops}
+
+
+def write_pooled(evaluations: list[Evaluation], loops: list[dict[str, dict]], out_dir: Path) -> dict:
+    """The pooled report of the replicates' evaluations (each with its report) and loops into ``out_dir``."""
+    summary = [replicate_summary(r, loop_seeds(loops[r]["active"])[0], e.report, loops[r]) for r, e in enumerate(evaluations)]
+    return write_report(pooled(evaluations), out_dir, extra={"replicates": summary})
+
+
+@locks_output("out_dir")
+def pool_replicates(dirs: list[str | Path], out_dir: str | Path) -> dict:
+    """The pooled report of comparisons run apart, one replicate a folder, from their results alone.
+
+    Replicate r of ``--replicates R`` is ``compare-sampling --seed S+r --train-seed T+r`` on its own, so the
+    replicates can run on several machines or in several sessions. Each folder needs only what
+    :func:`~l2m.pipeline.evaluate.read_evaluation` reads (``eval/report.json``, ``eval/episodes/``) and its
+    loops' ``loop.json``: no logs, shards or models. The folders must hold one comparison (the same
+    recipes but for the two seeds), distinct seeds, and the same episodes of the agent that uses no model:
+    different episodes there mean different code, whose replicates do not pool.
+    """
+    where = [Path(d) for d in dirs]
+    if len(where) < 2:
+        raise CompareError(f"pooling needs at least two replicate folders, got {len(where)}")
+    evaluations = [read_evaluation(d / "eval") for d in where]
+    loops = [{name: read_loop(d / name) for name in LOOP_NAMES} for d in where]
+    check_replicates(where, evaluations, loops)
+    return write_pooled(evaluations, loops, Path(out_dir))
+
+
+def read_loop(loop_dir: Path) -> dict:
+    """A loop's loop.json, checked for what pooling reads: its recipe's two seeds and its rounds."""
+    path = loop_dir / LOOP_NAME
+    try:
+        report = json.loads(path.read_text())
+        seeds = (report["config"]["seed"], report["config"]["train"]["seed"])
+        rounds = report["rounds"]
+    except FileNotFoundError:
+        raise CompareError(f"{loop_dir}: no {LOOP_NAME}; is the folder above it a compare-sampling --out?") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CompareError(f"{path}: not a loop.json ({type(exc).__name__}: {exc})") from None
+    if not all(isinstance(s, int) for s in seeds) or not isinstance(rounds, list):
+        raise CompareError(f"{path}: not a loop.json (seeds {seeds}, rounds of type {type(rounds).__name__})")
+    return report
+
+
+def loop_seeds(loop_report: dict) -> tuple[int, int]:
+    """(walk seed, train seed) of a loop: what tells one replicate from another."""
+    return loop_report["config"]["seed"], loop_report["config"]["train"]["seed"]
+
+
+def check_replicates(dirs: list[Path], evaluations: list[Evaluation], loops: list[dict[str, dict]]) -> None:
+    """Refuse, naming the folder, replicates of different comparisons (:func:`pool_replicates`)."""
+
+    def seedless(recipe: dict) -> dict:
+        return recipe | {"seed": None, "train": recipe["train"] | {"seed": None}}
+
+    def model_free(e: Evaluation) -> list[dict]:
+        return [r for r in e.results if r["task"] != "segmentation" and not uses_model(r["agent"])]
+
+    seen: dict[tuple[int, int], Path] = {}
+    for d, e, loop_reports in zip(dirs, evaluations, loops):
+        pairs = [(d / "eval", evaluations[0].report["config"], e.report["config"])]
+        pairs += [(d / name, seedless(loops[0][name]["config"]), seedless(loop_reports[name]["config"])) for name in LOOP_NAMES]
+        for where, first, this in pairs:
+            if (found := first_difference(first, this)) is not None:
+                field_name, was, now = found
+                raise CompareError(f"{where}: not a replicate of {dirs[0]}: its {field_name} is {now!r}, there {was!r}")
+        seeds = loop_seeds(loop_reports["active"])
+        if any(loop_seeds(loop_reports[name]) != seeds for name in LOOP_NAMES):
+            raise CompareError(f"{d}: its loops have different seeds, so they are not one comparison")
+        if seeds in seen:
+            raise CompareError(f"{d} and {seen[seeds]} are the same replicate (walk seed {seeds[0]}, train seed {seeds[1]})")
+        seen[seeds] = d
+        if model_free(e) != model_free(evaluations[0]):
+            raise CompareError(f"{d / 'eval'}: its model-free episodes differ from {dirs[0]}'s: another version of the code made them")
 
 
 def pooled(evaluations: list[Evaluation]) -> Evaluation:

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -64,7 +65,7 @@ from .evaluation.scoring import segmentation_result
 from .evaluation.units import RESULT_VERSION, Unit, batches, plan_units, stored_batch, stored_recipe, stored_units
 from .nav.agents import RL_AGENT_NAMES
 from .progress import stage_progress
-from .stage import check_unchanged, failure_line, run_stage
+from .stage import RecipeMismatch, check_unchanged, config_from_recipe, failure_line, run_stage
 
 
 def run_batch(batch: tuple[Unit, ...], live=None) -> list[dict[str, Any]]:
@@ -158,6 +159,50 @@ def write_report(evaluation: Evaluation, out_dir: str | Path, extra: dict[str, A
     with atomic_path(out / "report.md") as tmp:
         tmp.write_text(write_markdown(report))
     return report
+
+
+def read_evaluation(out_dir: str | Path) -> Evaluation:
+    """A finished evaluation read back from its folder alone (report.json and the episodes its recipe names),
+    without the checkpoints it ran: how results made on another machine or in another session are pooled.
+
+    The episodes must reproduce the stored report's tables, so a folder whose report holds rows that are not
+    units (the ``human`` rows, PPO agents, whose policies the recipe names by path) or whose episodes were
+    changed since is refused; every refusal is an :class:`EvaluateError` naming the folder.
+    """
+    out = Path(out_dir)
+    path = out / "report.json"
+    try:
+        report = json.loads(path.read_text())
+        recipe = report["recipe"]
+        config = config_from_recipe(EvalConfig, report["config"])
+    except FileNotFoundError:
+        raise EvaluateError(f"{out}: no report.json, so no finished evaluation: finish it first (the same command again)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise EvaluateError(f"{path}: not a report.json of evaluate ({type(exc).__name__}: {exc})") from None
+    except RecipeMismatch as exc:
+        raise EvaluateError(f"{path}: {exc}") from None
+    if report.get("rl_models"):
+        raise EvaluateError(f"{path}: has PPO agents, whose policies it names by path; only evaluations without them are read back")
+    model = report.get("model")
+    if isinstance(model, dict):  # report.json sorts its keys: the models' order (the first is the headline's) is the agents'
+        named = [model_name(a) for a in config.navigation_agents + config.exploration_agents if uses_model(a)]
+        model = {name: model[name] for name in dict.fromkeys(named + sorted(model)) if name in model}
+    units = plan_units(config, model, out, recipe.get("model_sha256"))
+    try:
+        results = stored_units(tuple(units))
+    except RecipeMismatch as exc:
+        raise EvaluateError(str(exc)) from None
+    missing = [u for u, r in zip(units, results) if r is None]
+    if missing:
+        raise EvaluateError(f"{out}: {len(missing)} of {len(units)} units have no readable result, e.g. {missing[0].result_path()}")
+    tables = aggregate(results, config)
+    changed = sorted(key for key, value in json.loads(json.dumps(tables)).items() if report.get(key) != value)  # JSON's lists, not tuples
+    if changed:
+        raise EvaluateError(f"{path}: its {', '.join(changed)} differ from those of its episodes (rows that are not units, or episodes changed since)")
+    # The report as run_evaluation returned it: the tables and the agents in the order the Markdown shows them.
+    samples = report.get("samples", {})
+    samples = {a: samples[a] for a in dict.fromkeys(config.exploration_agents + config.navigation_agents + tuple(sorted(samples))) if a in samples}
+    return Evaluation(config, results, model, recipe.get("model_sha256"), {}, samples, report | tables | {"model": model, "samples": samples})
 
 
 def run_evaluation(

@@ -50,6 +50,7 @@ from .executor import UnitFailure, run_units
 
 U = TypeVar("U")
 R = TypeVar("R")
+C = TypeVar("C")
 
 EXECUTION = "execution"  # the metadata key that marks a field as execution-only
 SELECTION = "selection"  # the metadata key that marks a field as choosing units, not shaping one
@@ -104,6 +105,35 @@ def recipe_of(config: Any, *, per_unit: bool = False) -> Any:
     if isinstance(config, float) and math.isinf(config):
         return "inf" if config > 0 else "-inf"
     return config
+
+
+def config_from_recipe(cls: type[C], recipe: Mapping[str, Any]) -> C:
+    """The ``cls`` config whose :func:`recipe_of` is ``recipe`` (execution fields at their defaults): how a
+    folder made elsewhere is read back. Raises :class:`RecipeMismatch` if ``recipe`` is not one of ``cls``
+    (a field it lacks or has more, as when another version of the code wrote it)."""
+    defaults = cls()
+    values = {f.name: _from_recipe_value(getattr(defaults, f.name), recipe[f.name]) for f in dataclasses.fields(cls) if f.name in recipe}
+    try:
+        config = cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise RecipeMismatch(f"not a recipe of {cls.__name__}: {exc}") from None
+    found = first_difference(dict(recipe), recipe_of(config))
+    if found is not None:
+        name, was, now = found
+        raise RecipeMismatch(f"not a recipe of this version's {cls.__name__}: {name} is {_show(was)}, read back as {_show(now)}")
+    return config
+
+
+def _from_recipe_value(default: Any, value: Any) -> Any:
+    """One field's recipe value as the type of its default: nested configs, tuples, "inf" floats."""
+    if dataclasses.is_dataclass(default) and isinstance(value, Mapping):
+        return config_from_recipe(type(default), value)
+    if isinstance(default, tuple) and isinstance(value, list):
+        floats = bool(default) and all(isinstance(v, float) for v in default)
+        return tuple(float(v) if floats and v in ("inf", "-inf") else v for v in value)
+    if isinstance(default, float) and value in ("inf", "-inf"):
+        return float(value)
+    return value
 
 
 _MISSING = object()
