@@ -17,7 +17,7 @@ from l2m.datasets.manifest import sha256_file
 from l2m.datasets.topics import STEP_NS
 from l2m.datasets.walk_log import read_walks
 from l2m.errors import ConfigError
-from l2m.pipeline.evaluate import evaluate
+from l2m.pipeline.evaluate import evaluate, read_evaluation, write_report
 from l2m.pipeline.evaluation.protocol import EvalConfig, EvaluateError, parse_models, relative_goal
 from l2m.pipeline.evaluation.scoring import hazard_pixels
 from l2m.pipeline.stage import RecipeMismatch
@@ -138,6 +138,20 @@ def test_tiny_evaluation_writes_report_plots_replays_and_resumes(tmp_path, tiny_
     assert redo.exists()
     assert all(p.stat().st_mtime_ns == t for p, t in kept.items() if p != redo)
     assert (tmp_path / "report.json").read_bytes() == before
+
+
+def test_a_finished_evaluation_reads_back_from_its_folder_alone_to_the_same_report(tmp_path, tiny_checkpoint):
+    checkpoint = tmp_path / "gone.pt"
+    checkpoint.write_bytes(tiny_checkpoint.read_bytes())
+    evaluate(replace(TINY, replays=False), checkpoint, tmp_path / "eval", quiet=True)
+    checkpoint.unlink()  # reading back needs the results only
+    evaluation = read_evaluation(tmp_path / "eval")
+    write_report(evaluation, tmp_path / "again")
+    for name in ("report.json", "report.md"):
+        assert (tmp_path / "again" / name).read_bytes() == (tmp_path / "eval" / name).read_bytes()
+    assert len(evaluation.results) == 5  # segmentation, 2 navigation and 2 exploration episodes on one map
+    with pytest.raises(EvaluateError, match="no report.json"):
+        read_evaluation(tmp_path / "again" / "nothing")
 
 
 def test_bad_settings_are_refused_in_one_line(tmp_path):
