@@ -49,7 +49,7 @@ from .train_config import TrainConfig
 
 PAPER_BUDGET = 100_000  # frames of the paper's comparison
 ROUNDS = 4  # active rounds after the seed round: 20 % + 4 x 20 %
-LOOP_NAMES = ("active", "random", "random-40")  # one comparison's loops, by folder (CompareConfig.loops)
+LOOP_NAMES = ("active", "random", "random-40")  # one comparison's loops, by folder: the seed and active rounds, random-100, random-40
 
 
 class CompareError(L2MError):
@@ -93,7 +93,7 @@ class CompareConfig:
         train = replace(self.train, seed=self.train.seed + replicate)
         base = LoopConfig(maps=self.maps, resolution=self.resolution, seed=self.seed + replicate, train=train, workers=self.workers,
                           frames_per_round=fifth, seed_frames=fifth, rounds=ROUNDS)
-        return {"active": base, "random": replace(base, rounds=0, seed_frames=5 * fifth), "random-40": replace(base, rounds=0, seed_frames=2 * fifth)}
+        return dict(zip(LOOP_NAMES, (base, replace(base, rounds=0, seed_frames=5 * fifth), replace(base, rounds=0, seed_frames=2 * fifth))))
 
 
 def replicate_dir(out: Path, replicate: int) -> Path:
