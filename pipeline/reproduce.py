@@ -50,6 +50,7 @@ from .evaluation.human import human_results
 from .evaluation.markdown import figure_cell
 from .evaluation.report import paired_ratio
 from .labels.backproject import LabelConfig
+from .nav.agents import RL_AGENT_NAMES
 from .stage import execution, locks_output, mismatch_message, recipe_of
 from .train_config import TrainConfig
 
@@ -261,6 +262,15 @@ def paper_rows(main: dict, sampling: dict) -> list[tuple[str, str, tuple[str, fl
     ]
 
 
+def ppo_budget(main: dict) -> list[str]:
+    """paper.md's sentence on the PPO policies the protocol ran (none: no sentence; their rows say "not run")."""
+    trained = {agent: row["samples"] for agent, row in sorted(main.get("samples", {}).items()) if agent in RL_AGENT_NAMES}
+    if not trained:
+        return []
+    budgets = ", ".join(f"`{agent}` {samples:,}" for agent, samples in trained.items())
+    return [f"PPO policies (`--rl-models`, one training run each): {budgets} env steps (the paper: the best of 3 runs of 2M).", ""]
+
+
 def paper_markdown(config: ReproduceConfig, built: dict, main: dict, sampling: dict) -> str:
     """paper.md from the main evaluation's and compare-sampling's report.json."""
     protocol, compare = config.eval_config, config.compare_config
@@ -277,6 +287,7 @@ def paper_markdown(config: ReproduceConfig, built: dict, main: dict, sampling: d
         f"exploration {protocol.exploration_steps} steps, navigation {protocol.navigation_steps} steps (the paper: 5 runs, 2000 and 1000 steps). "
         f"compare-sampling (`compare/`): {config.sampling_eval.runs} run(s) per map, tasks {', '.join(config.sampling_eval.tasks)}.",
         "",
+        *ppo_budget(main),
         "Intervals are 95 % (percentile bootstrap over maps for ratios); p: the paired sign-flip permutation test over maps "
         "of the difference behind each ratio (two-sided). All of them are the sub-stages' own, read from their report.json "
         "(the tables behind them: `eval/report.md`, `compare/.../report.md`).",

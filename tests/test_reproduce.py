@@ -18,7 +18,7 @@ import pytest
 from l2m.errors import ConfigError, L2MError
 from l2m.pipeline.compare_sampling import CompareConfig
 from l2m.pipeline.evaluate import EvalConfig, Evaluation
-from l2m.pipeline.reproduce import ReproduceConfig, reading, reproduce, versus
+from l2m.pipeline.reproduce import ReproduceConfig, paper_markdown, reading, reproduce, versus
 from l2m.pipeline.train_config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,6 +97,13 @@ def test_the_chain_end_to_end_its_paper_md_resume_and_refusal(tmp_path):
     assert main["versus"] == {}  # no PPO model, no human episodes
     frames = main["samples"]["nav+affordance"]["samples"]  # the main model's training frames, from its checkpoint
     assert f"trained on {frames:,} of" in text
+    assert "PPO policies" not in text
+    # With PPO agents in the protocol, paper.md says what each policy trained on (the paper's are 2M samples).
+    ppo = {"ppo": {"learned": "PPO policy", "samples": 1_000_448, "unit": "env steps"},
+           "ppo-nav": {"learned": "PPO policy", "samples": 2_000_896, "unit": "env steps"}}
+    built = {"collect": {"walks": 2}, "label": {"frames": 40}, "train": {"train_frames": 32}}  # what paper.md reads of the chain
+    with_ppo = paper_markdown(TINY, built, main | {"samples": main["samples"] | ppo}, sampling)
+    assert "one training run each): `ppo` 1,000,448, `ppo-nav` 2,000,896 env steps (the paper: the best of 3 runs of 2M)" in with_ppo
 
     # A second run does no work (no unit output written again) and leaves the same bytes.
     before = snapshot(tmp_path)
