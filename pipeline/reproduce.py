@@ -268,7 +268,7 @@ def ppo_budget(main: dict) -> list[str]:
     if not trained:
         return []
     budgets = ", ".join(f"`{agent}` {samples:,}" for agent, samples in trained.items())
-    return [f"PPO policies (`--rl-models`, one training run each): {budgets} env steps (the paper: the best of 3 runs of 2M).", ""]
+    return [f"PPO policies (`--rl-models`): {budgets} env steps (the paper: the best of 3 runs of 2M).", ""]
 
 
 def paper_markdown(config: ReproduceConfig, built: dict, main: dict, sampling: dict) -> str:

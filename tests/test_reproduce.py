@@ -103,7 +103,7 @@ def test_the_chain_end_to_end_its_paper_md_resume_and_refusal(tmp_path):
            "ppo-nav": {"learned": "PPO policy", "samples": 2_000_896, "unit": "env steps"}}
     built = {"collect": {"walks": 2}, "label": {"frames": 40}, "train": {"train_frames": 32}}  # what paper.md reads of the chain
     with_ppo = paper_markdown(TINY, built, main | {"samples": main["samples"] | ppo}, sampling)
-    assert "one training run each): `ppo` 1,000,448, `ppo-nav` 2,000,896 env steps (the paper: the best of 3 runs of 2M)" in with_ppo
+    assert "PPO policies (`--rl-models`): `ppo` 1,000,448, `ppo-nav` 2,000,896 env steps (the paper: the best of 3 runs of 2M)" in with_ppo
 
     # A second run does no work (no unit output written again) and leaves the same bytes.
     before = snapshot(tmp_path)
